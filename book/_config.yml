@@ -1,0 +1,51 @@
+# Jupyter Book 1.x configuration (2.x downloads its theme at build time and fails offline).
+title: "pinnvs: reproducing PINN augmented-dynamics visual servoing"
+author: pinnvs contributors
+copyright: "2026"
+only_build_toc_files: true
+
+execute:
+  execute_notebooks: cache
+  # Cache lives under _build; tools/cache_key.py wipes it when the pinnvs source changes.
+  cache: _build/.jupyter_cache
+  timeout: 1200
+  allow_errors: false
+  stderr_output: remove-warn
+
+parse:
+  myst_enable_extensions:
+    - amsmath
+    - dollarmath
+    - colon_fence
+    - deflist
+
+html:
+  use_repository_button: false
+  use_issues_button: false
+  use_edit_page_button: false
+  comments:
+    hypothesis: false
+    utterances: false
+
+launch_buttons:
+  notebook_interface: classic
+  binderhub_url: ""
+  colab_url: ""
+  thebe: false
+
+latex:
+  latex_documents:
+    targetname: pinnvs.tex
+
+sphinx:
+  extra_extensions:
+    - sphinx-mathjax-offline
+  config:
+    # No script from outside _build/html: MathJax comes from sphinx-mathjax-offline, and
+    # myst-nb must not add require.js / jupyter-widgets from a CDN.
+    nb_ipywidgets_js: {}
+    html_theme_options:
+      use_download_button: false
+      show_navbar_depth: 1
+    suppress_warnings:
+      - mystnb.unknown_mime_type

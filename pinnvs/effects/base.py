@@ -1,0 +1,169 @@
+"""The contract every physical effect follows: injected by the simulator, fitted by diagnosis.
+
+An effect is one named physical term with documented physics, units and parameters. The
+simulator (``pinnvs.sim``) calls the *injection* hooks below at every physics step or camera
+frame; the diagnosis (``pinnvs.diagnose``) calls the *fitting* side, which sees only what a
+flight log holds. The simulator passes an effect the truth state; a controller or a model never
+sees an effect object or its parameters (only what a real vehicle could measure crosses).
+
+Injection hooks (defaults do nothing, so an effect overrides only what it touches):
+
+* :meth:`Effect.wrench` -> ``(force_world [N], torque_body [N m])`` added to the rigid body
+  every physics step;
+* :meth:`Effect.actuate` -> the rotor thrusts actually produced from the commanded ones
+  (motor lag, thrust scale, propeller asymmetry ...);
+* :meth:`Effect.camera` -> the true camera (focal length, mounting rotation) that the
+  simulator projects with, while the log's sidecar keeps the nominal one;
+* :meth:`Effect.corrupt_pixels` -> measured pixels from true ones (noise, latency, dropouts).
+
+Fitting side (see ``pinnvs.diagnose``): :meth:`Effect.regressors` returns named physical
+regressors computed from a log, and :meth:`Effect.from_fit` builds the effect back from
+fitted coefficients, so that "add the effect to the model" uses the same formula that the
+simulator injected.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar
+
+import numpy as np
+
+__all__ = ["TruthState", "CameraTruth", "Effect", "REGISTRY", "register", "make_effect",
+           "parse_effect_spec"]
+
+
+@dataclass
+class TruthState:
+    """What the simulator knows at one physics step (world ENU, body FLU, SI units).
+
+    Attributes:
+        t: time [s].
+        p_world: position [m], (3,).
+        v_world: velocity [m/s], (3,).
+        R_world_body: rotation body->world, (3, 3).
+        w_body: angular rate [rad/s], (3,).
+        rotor_thrust_N: thrust each rotor currently produces [N], (4,).
+        thrust_cmd_N: collective thrust commanded [N].
+        height_agl_m: height of the body origin above the ground plane [m].
+        dt: physics step [s].
+    """
+
+    t: float
+    p_world: np.ndarray
+    v_world: np.ndarray
+    R_world_body: np.ndarray
+    w_body: np.ndarray
+    rotor_thrust_N: np.ndarray
+    thrust_cmd_N: float
+    height_agl_m: float
+    dt: float
+
+    @property
+    def v_body(self) -> np.ndarray:
+        """Velocity in the body frame [m/s]."""
+        return self.R_world_body.T @ self.v_world
+
+
+@dataclass
+class CameraTruth:
+    """The camera the simulator really projects with.
+
+    Attributes:
+        f_px: focal length [px].
+        R_body_cam: rotation camera->body, (3, 3) (nominal: looking down, image x along
+            body -y ... as defined by ``pinnvs.camera``).
+        t_body_cam_m: camera position in the body frame [m], (3,).
+    """
+
+    f_px: float
+    R_body_cam: np.ndarray
+    t_body_cam_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+class Effect:
+    """Base class of every physical effect (see the module docstring for the contract).
+
+    Subclasses are dataclasses whose fields are the effect's parameters, each with its unit in
+    the field's ``metadata={"unit": ...}``; they set ``name`` (the catalog name) and
+    ``channel`` ("translational", "rotational", "actuator", "camera").
+    """
+
+    name: ClassVar[str] = "effect"
+    channel: ClassVar[str] = "translational"
+
+    # -- injection -------------------------------------------------------------------------
+    def reset(self, rng: np.random.Generator) -> None:
+        """Called once when a flight starts (draw any random state here, from ``rng``)."""
+
+    def wrench(self, s: TruthState, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Extra force in the world frame [N] and torque in the body frame [N m]."""
+        return np.zeros(3), np.zeros(3)
+
+    def actuate(self, thrust_cmd_N: np.ndarray, thrust_prev_N: np.ndarray, dt: float,
+                s: TruthState) -> np.ndarray:
+        """Rotor thrusts produced [N], (4,), from the commanded ones and the previous ones."""
+        return thrust_cmd_N
+
+    def camera(self, cam: CameraTruth) -> CameraTruth:
+        """The true camera, given the nominal one."""
+        return cam
+
+    def corrupt_pixels(self, uv_px: np.ndarray, t: float, rng: np.random.Generator
+                       ) -> np.ndarray | None:
+        """Measured pixels (4, 2) [px] from true ones; ``None`` drops the frame."""
+        return uv_px
+
+    # -- description -----------------------------------------------------------------------
+    def params(self) -> dict[str, float]:
+        """Parameters by name (floats; vectors are flattened as name_x, name_y, ...)."""
+        out: dict[str, float] = {}
+        for f in fields(self):  # type: ignore[arg-type]
+            v = getattr(self, f.name)
+            if np.ndim(v) == 0:
+                out[f.name] = float(v)
+            else:
+                for axis, vi in zip("xyz", np.ravel(v)):
+                    out[f"{f.name}_{axis}"] = float(vi)
+        return out
+
+    def units(self) -> dict[str, str]:
+        return {f.name: f.metadata.get("unit", "-") for f in fields(self)}  # type: ignore
+
+    def __str__(self) -> str:
+        ps = ", ".join(f"{k}={v:g}" for k, v in self.params().items())
+        return f"{self.name}({ps})"
+
+
+#: catalog name -> effect class (filled by :func:`register`).
+REGISTRY: dict[str, type[Effect]] = {}
+
+
+def register(cls: type[Effect]) -> type[Effect]:
+    """Class decorator adding an effect to the catalog under ``cls.name``."""
+    if cls.name in REGISTRY and REGISTRY[cls.name] is not cls:
+        raise ValueError(f"effect name '{cls.name}' registered twice")
+    REGISTRY[cls.name] = cls
+    return cls
+
+
+def make_effect(name: str, **params: Any) -> Effect:
+    """An effect from the catalog by name, with parameters (defaults for the rest)."""
+    if name not in REGISTRY:
+        raise KeyError(f"unknown effect '{name}'; the catalog has: {', '.join(sorted(REGISTRY))}")
+    return REGISTRY[name](**params)
+
+
+def parse_effect_spec(spec: str) -> Effect:
+    """``"wind:vx=2,vy=-1"`` -> ``Wind(vx=2.0, vy=-1.0)`` (the command line's syntax)."""
+    name, _, rest = spec.partition(":")
+    kwargs: dict[str, Any] = {}
+    for item in filter(None, rest.split(",")):
+        key, eq, value = item.partition("=")
+        if not eq:
+            raise ValueError(f"effect parameter '{item}' in '{spec}' must be written key=value")
+        try:
+            kwargs[key.strip()] = float(value)
+        except ValueError:
+            raise ValueError(f"effect parameter '{key}' in '{spec}' must be a number, "
+                             f"got '{value}'") from None
+    return make_effect(name.strip(), **kwargs)
