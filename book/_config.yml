@@ -6,8 +6,8 @@ only_build_toc_files: true
 
 execute:
   execute_notebooks: cache
-  # Cache lives under _build; tools/cache_key.py wipes it when the pinnvs source changes.
-  cache: _build/.jupyter_cache
+  # Cache: book/_build/.jupyter_cache (the default); tools/cache_key.py wipes it when the pinnvs source changes.
+  cache: ""
   timeout: 1200
   allow_errors: false
   stderr_output: remove-warn

@@ -98,7 +98,7 @@ def test_book_config_builds_offline_with_math_and_a_plot(tmp_path):
     (book / "_toc.yml").write_text("format: jb-book\nroot: intro\nchapters:\n  - file: demo\n")
     (book / "intro.md").write_text("# Intro\n\nMath $e^{i\\pi} = -1$.\n")
     (book / "demo.md").write_text(DEMO_NOTEBOOK)
-    res = subprocess.run([str(jb), "build", str(book), "-W", "--keep-going"],
+    res = subprocess.run([str(jb), "build", str(book), "-W", "--keep-going"], cwd=tmp_path,
                          capture_output=True, text=True)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     html = book / "_build" / "html"
