@@ -17,6 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "params": ("pinnvs.params_cli", "print the paper's Table I and our assumptions"),
     "simulate": ("pinnvs.sim.cli", "fly the MuJoCo simulator and write a flight log"),
     "diagnose": ("pinnvs.diagnose.cli", "compare a model with a flight log and name what is missing"),
+    "autopilot": ("pinnvs.px4.autopilot", "a PX4-like autopilot on MAVLink/UDP 127.0.0.1 flying the simulator"),
 }
 
 

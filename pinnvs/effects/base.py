@@ -90,6 +90,20 @@ class Effect:
 
     name: ClassVar[str] = "effect"
     channel: ClassVar[str] = "translational"
+    #: Fitting side (added by the effects catalog; defaults mean "not fittable").
+    #: typical magnitude of each fitted coefficient, used to decide whether a flight can
+    #: excite the effect at all ("the data cannot tell").
+    typical: ClassVar[dict[str, float]] = {}
+    #: units of each fitted coefficient.
+    coef_units: ClassVar[dict[str, str]] = {}
+    #: what a log must hold for the fit: "image" (pixel columns), "target" (tx ty tz).
+    requires: ClassVar[tuple[str, ...]] = ()
+    #: a flight that would excite the effect, said when the data cannot tell.
+    excited_by: ClassVar[str] = ""
+    #: fitted coefficients that physics keeps >= 0 (a drag coefficient, a time constant).
+    nonnegative: ClassVar[tuple[str, ...]] = ()
+    #: other catalog effects that this one produces as a by-product (wind acts through drag).
+    implies: ClassVar[tuple[str, ...]] = ()
 
     # -- injection -------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator) -> None:
@@ -112,6 +126,28 @@ class Effect:
                        ) -> np.ndarray | None:
         """Measured pixels (4, 2) [px] from true ones; ``None`` drops the frame."""
         return uv_px
+
+    # -- fitting ------------------------------------------------------------------------
+    @classmethod
+    def regressors(cls, sig: Any) -> dict[str, dict[str, np.ndarray]]:
+        """Physical regressors on a log: coefficient name -> {channel: array}.
+
+        ``sig`` is a :class:`pinnvs.effects.signals.Signals`; each array is what one unit of
+        the coefficient adds in that channel (``"accel_world"`` [m/s^2] (N, 3),
+        ``"alpha_body"`` [rad/s^2] (N, 3), ``"pixel"`` [px] (N, 2)). Empty: not fittable.
+        """
+        return {}
+
+    @classmethod
+    def from_fit(cls, coef: dict[str, float], fitted: dict[str, dict[str, float]] | None = None
+                 ) -> "Effect":
+        """The effect with parameters from fitted coefficients (``fitted``: other effects'
+        coefficients, for effects whose parameters need them, e.g. wind needs the drag)."""
+        raise NotImplementedError(f"effect '{cls.name}' cannot be built from a fit")
+
+    @classmethod
+    def fittable(cls) -> bool:
+        return cls.regressors.__func__ is not Effect.regressors.__func__  # type: ignore[attr-defined]
 
     # -- description -----------------------------------------------------------------------
     def params(self) -> dict[str, float]:

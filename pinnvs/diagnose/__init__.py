@@ -1,0 +1,18 @@
+"""Model against measurement: compare, see where it fails, name the missing effect, add it.
+
+* :func:`prepare` (:mod:`.data`): a log -> interval signals, measured accelerations, noise floors;
+* :mod:`.compare`: one- and multi-step errors, per phase and per regime;
+* :func:`diagnose` (:mod:`.explain`): explain the residual with the effects catalog, add the
+  significant effects, errors before and after on the held-out last 30 %;
+* :mod:`.models`: the model interface (:class:`Model`), :class:`NominalModel`,
+  :class:`AugmentedModel`;
+* :mod:`.hidden`: flights with hidden effects (tests and chapter 10).
+"""
+from .compare import error_by_phase, error_by_regime, residuals, rollout_errors  # noqa: F401
+from .data import LogData, prepare  # noqa: F401
+from .explain import DEFAULT_LIBRARY, Diagnosis, Finding, diagnose  # noqa: F401
+from .models import AugmentedModel, FittedEffect, Model, NominalModel  # noqa: F401
+
+__all__ = ["prepare", "LogData", "diagnose", "Diagnosis", "Finding", "DEFAULT_LIBRARY",
+           "residuals", "error_by_phase", "error_by_regime", "rollout_errors", "Model",
+           "NominalModel", "AugmentedModel", "FittedEffect"]

@@ -1,0 +1,181 @@
+"""From a flight log to what diagnosis compares: interval signals, measured accelerations, noise.
+
+**Derivatives.** A log row holds the measured state at ``t_k`` and the command the controller
+sent then, held until ``t_{k+1}``. The measured mean acceleration over that interval is the
+exact one-step velocity difference ``a_k = (v_{k+1} - v_k) / dt_k`` (likewise
+``alpha_k = (w_{k+1} - w_k) / dt_k`` in the body frame), and a model predicts it from the
+state at the interval's midpoint and the command held over it: their difference is the
+model's **one-step prediction error** in acceleration units. Velocities and rates in real logs
+are noisy, and a difference amplifies noise, so every acceleration residual -- and, with the
+same filter, every regressor it is fitted against -- is smoothed with a Savitzky-Golay filter
+(polynomial order 2, window ``smooth_s``, 0.4 s by default, whatever the log's rate): the
+filtered one-step difference is a Savitzky-Golay derivative of the velocity. Filtering
+residual and regressors alike keeps the linear fit unbiased.
+
+**Noise floor.** The measurement noise ``sigma`` of ``v`` (and ``w``, and the pixels) is
+estimated from the data by the robust second-difference estimator
+``sigma = MAD(Delta^2 x) / (0.6745 sqrt(6))`` (for a smooth signal plus white noise, the
+second difference is dominated by the noise, whose variance it multiplies by 6). It is
+carried through the exact linear filter (difference, divide by ``dt``, Savitzky-Golay) to
+give the noise floor of each residual component: "the model fails" means a residual beyond
+that floor. The pixel residual's floor is estimated on the residual itself (its noise comes
+from the logged pose as much as from the pixels). No floor is taken below
+:data:`RESOLUTION` (0.005 m/s^2, 0.005 rad/s^2, 0.1 px).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import savgol_coeffs, savgol_filter
+
+from ..effects.signals import CHANNELS, Signals
+from ..frames import R_BODY_CAM_NOMINAL, quat_normalize, quat_to_rotmat
+from ..logs import FlightLog, LogError
+from ..params import TABLE_I
+
+#: resolution floors: below these a residual is not called a model failure, however exact
+#: the data (a simulator's log can be noise-free; no real model is right to 1e-6 m/s^2).
+RESOLUTION = {"accel_world": 0.005, "alpha_body": 0.005, "pixel": 0.1}
+
+__all__ = ["RESOLUTION", "LogData", "prepare", "smoothing_window", "robust_noise_sigma", "smooth"]
+
+
+@dataclass
+class LogData:
+    """A log made ready for comparison.
+
+    Attributes:
+        sig: :class:`~pinnvs.effects.signals.Signals` over the ``N`` intervals.
+        meas: measured channels before smoothing: ``"accel_world"`` [m/s^2] (N, 3),
+            ``"alpha_body"`` [rad/s^2] (N, 3), ``"pixel"`` [px] (N, 2) (NaN where unusable).
+        window: Savitzky-Golay window [samples] (odd).
+        floor: noise floor of each smoothed residual component, per channel.
+        sigma_meas: estimated measurement noise of ``v`` [m/s], ``w`` [rad/s], pixels [px].
+    """
+
+    sig: Signals
+    meas: dict[str, np.ndarray]
+    window: int
+    floor: dict[str, np.ndarray]
+    sigma_meas: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return len(self.sig)
+
+    def smooth(self, x: np.ndarray) -> np.ndarray:
+        return smooth(x, self.window)
+
+
+def smoothing_window(dt_s: float, smooth_s: float) -> int:
+    """Odd Savitzky-Golay window [samples] spanning about ``smooth_s`` [s] (at least 5)."""
+    w = int(round(smooth_s / dt_s))
+    w = max(w, 5)
+    return w if w % 2 else w + 1
+
+
+def smooth(x: np.ndarray, window: int) -> np.ndarray:
+    """Savitzky-Golay smoothing (order 2) along time; NaNs are filled from neighbours first."""
+    x = np.asarray(x, dtype=float)
+    if len(x) < window:
+        return x.copy()
+    return savgol_filter(x, window, 2, axis=0, mode="interp")
+
+
+def robust_noise_sigma(x: np.ndarray) -> np.ndarray:
+    """White-noise standard deviation of each column of ``x`` from its second differences."""
+    x = np.asarray(x, dtype=float)
+    d2 = np.diff(x, n=2, axis=0)
+    d2 = d2[np.all(np.isfinite(d2), axis=1)] if d2.ndim > 1 else d2[np.isfinite(d2)]
+    if len(d2) == 0:
+        return np.full(x.shape[1:], np.nan)
+    med = np.median(d2, axis=0)
+    return np.median(np.abs(d2 - med), axis=0) / (0.6745 * np.sqrt(6.0))
+
+
+def _avg_quat(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+    """Normalised average of consecutive unit quaternions (sign aligned): the midpoint."""
+    s = np.sign(np.sum(q0 * q1, axis=1, keepdims=True))
+    s[s == 0] = 1.0
+    return quat_normalize(q0 + s * q1)
+
+
+def prepare(log: FlightLog, smooth_s: float = 0.4) -> LogData:
+    """Interval signals, measured accelerations and noise floors of ``log``.
+
+    Raises:
+        LogError: when the log is too short for the smoothing window, or its time steps
+            vary by more than a factor 3 (resample such a log first).
+    """
+    meta = log.meta
+    t = log.t
+    dt = np.diff(t)
+    dt_med = float(np.median(dt))
+    if dt.max() > 3 * dt_med or dt.min() < dt_med / 3:
+        i = int(np.argmax(np.abs(np.log(dt / dt_med))))
+        raise LogError(f"column 't' [s]: time steps must be nearly uniform for diagnosis; the "
+                       f"step after row {i} is {dt[i]:.4g} s against a median of {dt_med:.4g} s "
+                       f"(resample the log first)")
+    window = smoothing_window(dt_med, smooth_s)
+    n = len(dt)
+    if n < 3 * window:
+        raise LogError(f"the log has {len(t)} rows; diagnosis needs at least {3 * window + 1} "
+                       f"at this rate ({dt_med:.4g} s per row, window {smooth_s} s)")
+    v = log.v_world
+    w = log.w_body
+    q = log.q_wb
+    qm = _avg_quat(q[:-1], q[1:])
+    R = quat_to_rotmat(qm)
+    T = log.thrust_N
+    M = log.moments_body
+    T_rate = np.concatenate([[0.0], np.diff(T) / dt])[:n]
+    M_rate = np.vstack([np.zeros((1, 3)), np.diff(M, axis=0) / dt[:, None]])[:n]
+    p = log.p_world
+    p_mid = 0.5 * (p[:-1] + p[1:])
+    ground_z = float(meta.get("ground_z_m", 0.0))
+    sig = Signals(
+        t=0.5 * (t[:-1] + t[1:]), dt=dt, p_world=p_mid, v_world=0.5 * (v[:-1] + v[1:]),
+        R_wb=R, w_body=0.5 * (w[:-1] + w[1:]), thrust_N=T[:-1], moments_body=M[:-1],
+        thrust_rate=T_rate, moments_rate=M_rate, height_m=p_mid[:, 2] - ground_z,
+        mass_kg=float(meta["mass"]), inertia_kgm2=np.asarray(meta["inertia"], dtype=float),
+        g=float(meta["g"]), arm_length_m=float(meta.get("arm_length", TABLE_I.arm_length_m)),
+        yaw_moment_coeff_m=float(meta.get("yaw_moment_coeff", TABLE_I.yaw_moment_coeff_m)))
+    meas = {"accel_world": np.diff(v, axis=0) / dt[:, None],
+            "alpha_body": np.diff(w, axis=0) / dt[:, None]}
+    sigma = {"accel_world": robust_noise_sigma(v), "alpha_body": robust_noise_sigma(w)}
+    # exact noise gain of difference / dt followed by Savitzky-Golay smoothing
+    h = savgol_coeffs(window, 2)
+    gain = np.sqrt(np.sum(np.diff(np.concatenate([[0.0], h, [0.0]])) ** 2)) / dt_med
+    floor = {c: sigma[c] * gain for c in sigma}
+    # image channel: the marker centre against the nominal projection of the target
+    if log.has_image and log.has_target:
+        uv = log.pixels[:-1].mean(axis=1)                          # (N, 2) [px]
+        tgt = log.col("tx", "ty", "tz")[:-1]
+        Rk = quat_to_rotmat(q[:-1])
+        R_bc = np.asarray(meta.get("R_body_cam", R_BODY_CAM_NOMINAL), dtype=float)
+        t_bc = np.asarray(meta.get("t_body_cam", meta.get("t_body_cam_m", [0.0, 0.0, 0.0])),
+                          dtype=float)
+        rel_body = np.einsum("nji,nj->ni", Rk, tgt - p[:-1]) - t_bc
+        p_cam = rel_body @ R_bc                                     # R_bc^T rel
+        ok = np.all(np.isfinite(uv), axis=1) & (p_cam[:, 2] > 0.1)
+        if "visible" in log.data.columns:
+            ok &= log.col("visible")[:-1] == 1
+        sig.uv_meas_px = np.where(ok[:, None], uv, np.nan)
+        sig.p_cam_m = np.where(ok[:, None], p_cam, np.array([0.0, 0.0, 1.0]))
+        sig.f_px = float(meta["f"])
+        sig.pixel_ok = ok
+        meas["pixel"] = sig.uv_meas_px
+        # the pixel residual's noise comes from the pixels *and* from the logged pose that the
+        # projection uses, so its floor is estimated on the residual itself (second
+        # differences remove its slow, structured part); pixel residuals are not smoothed
+        r_px = uv - sig.f_px * p_cam[:, :2] / np.where(ok, p_cam[:, 2], 1.0)[:, None]
+        s_px = robust_noise_sigma(r_px[ok]) if ok.sum() > 10 else np.full(2, np.nan)
+        floor["pixel"] = np.nan_to_num(s_px, nan=1.0)
+        sigma["pixel"] = s_px
+    floor = {c: np.maximum(np.nan_to_num(f, nan=RESOLUTION[c]), RESOLUTION[c])
+             for c, f in floor.items()}
+    return LogData(sig=sig, meas=meas, window=window, floor=floor, sigma_meas=sigma)
+
+
+def channel_names() -> tuple[str, ...]:
+    return tuple(CHANNELS)

@@ -1,0 +1,464 @@
+"""Explain the residuals with the catalog's physical effects; add the effects; measure again.
+
+**Regression.** Every residual component (translational acceleration, angular acceleration,
+marker-centre pixel) is divided by its noise floor, so that all channels are in the same unit
+("noise floors") and one effect can act in several channels with one coefficient (motor lag
+delays thrust and moments alike). Each effect contributes its named physical regressors
+(:meth:`~pinnvs.effects.base.Effect.regressors`), Savitzky-Golay filtered like the residual.
+
+**Sparse selection** is group-wise forward selection (an equivalent of SINDy's sequentially
+thresholded least squares in which a "term" is a whole physical effect): starting from the
+nominal model, the effect whose addition most raises the *cross-validated* explained share of
+the residual power (5 contiguous time blocks of the fitting part) is added, as long as its gain
+clears both thresholds:
+
+* ``min_share``: at least this share of the residual power still unexplained (default 1 %),
+  and
+* ``min_floor``: at least this much mean power per touched sample in noise-floor units
+  (default 0.1, i.e. an effect whose RMS is >= ~0.3 noise floors): "above the noise floor".
+
+Bootstrap over time blocks (1 s moving blocks, 100 resamples) gives each coefficient's
+standard deviation; a selected effect must also have a coefficient >= 3 standard deviations
+from zero.
+
+**Competing effects.** When another effect explained >= 90 % as much as the one chosen at its
+step and adds nothing beyond it, the two compete for the same residual on these data: both
+are reported, as ``ambiguous``. **Cannot tell.** An effect not selected is ``cannot tell``
+when a *typical* magnitude of it (``Effect.typical``) would change the residual by less than
+the detection threshold on this flight (after what the selected effects already explain):
+the flight does not excite it, and the report names a flight that would.
+
+**Outliers.** Intervals where a residual component deviates from its median by more than
+10 times its median absolute deviation and by more than 10 noise floors (touch-down impacts, glitches) are left out of fit and test.
+
+**Held out.** The fit uses the first 70 % of the intervals; the last 30 % (less a gap of one
+smoothing window) are never used to fit, and every "explained share" and error before/after
+is measured there.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from ..effects.base import REGISTRY, Effect
+from ..effects.signals import CHANNEL_UNITS, CHANNELS
+from ..logs import FlightLog
+from .compare import residuals, rms
+from .data import LogData, prepare
+from .models import AugmentedModel, FittedEffect, Model, NominalModel
+
+__all__ = ["DEFAULT_LIBRARY", "Finding", "Diagnosis", "diagnose", "design"]
+
+#: the effects diagnose tries unless told otherwise (see each class for why others are not).
+DEFAULT_LIBRARY = ("linear_drag", "quadratic_drag", "wind", "motor_lag", "thrust_scale",
+                   "vertical_force", "ground_effect", "torque_bias", "camera_focal",
+                   "camera_tilt")
+
+
+@dataclass
+class Finding:
+    """What diagnosis says about one effect."""
+
+    name: str
+    status: str                     #: significant | ambiguous | not significant | cannot tell | unavailable
+    explained_fraction: float       #: share of the held-out residual power it explains
+    params: dict[str, float] = field(default_factory=dict)
+    std: dict[str, float] = field(default_factory=dict)
+    units: dict[str, str] = field(default_factory=dict)
+    cv_gain: float = 0.0            #: cross-validated gain on the fitting part
+    excitation: float = float("nan")  #: RMS change of a typical magnitude [noise floors]
+    ambiguous_with: list[str] = field(default_factory=list)
+    message: str = ""
+
+    @property
+    def significant(self) -> bool:
+        return self.status in ("significant", "ambiguous")
+
+
+@dataclass
+class Diagnosis:
+    """The result of :func:`diagnose`."""
+
+    findings: list[Finding]
+    error_before: dict[str, float]
+    error_after: dict[str, float]
+    model_before: Model
+    model_after: Model
+    fitted: list[FittedEffect]
+    noise_floor: dict[str, list[float]]
+    n_fit: int
+    n_test: int
+    data: LogData
+    split_index: int
+
+    @property
+    def significant(self) -> list[Finding]:
+        return [f for f in self.findings if f.significant]
+
+    def finding(self, name: str) -> Finding:
+        for f in self.findings:
+            if f.name == name:
+                return f
+        raise KeyError(name)
+
+    def to_json(self) -> dict:
+        """The command line's ``--json`` document (effects ranked best first)."""
+        return {"effects": [{"name": f.name, "significant": bool(f.significant),
+                             "status": f.status,
+                             "explained_fraction": float(f.explained_fraction),
+                             "params": {k: float(v) for k, v in f.params.items()},
+                             "std": {k: float(v) for k, v in f.std.items()},
+                             "ambiguous_with": list(f.ambiguous_with),
+                             "message": f.message} for f in self.findings],
+                "error_before": dict(self.error_before), "error_after": dict(self.error_after),
+                "noise_floor": self.noise_floor, "n_fit": self.n_fit, "n_test": self.n_test}
+
+    def table(self) -> str:
+        """The ranked table, as text."""
+        lines = [f"{'effect':<16} {'status':<16} {'share':>7}  parameters (+- 1 sd)"]
+        for f in self.findings:
+            ps = ", ".join(f"{k}={v:.4g}" + (f"+-{f.std[k]:.2g}" if k in f.std else "")
+                           + (f" {f.units[k]}" if f.units.get(k, "-") != "-" else "")
+                           for k, v in f.params.items()) if f.significant else f.message
+            lines.append(f"{f.name:<16} {f.status:<16} {100 * f.explained_fraction:6.1f}%  {ps}")
+        eb, ea = self.error_before, self.error_after
+        lines.append("")
+        lines.append("held-out RMS one-step error     before      after")
+        lines.append(f"  translational [m/s^2]     {eb['translational']:9.4f}  {ea['translational']:9.4f}")
+        lines.append(f"  rotational [rad/s^2]      {eb['rotational']:9.4f}  {ea['rotational']:9.4f}")
+        if "pixel" in eb:
+            lines.append(f"  pixel [px]                {eb['pixel']:9.4f}  {ea['pixel']:9.4f}")
+        return "\n".join(lines)
+
+
+# -------------------------------------------------------------------------------------------
+def _available(cls: type[Effect], ld: LogData) -> str | None:
+    if "image" in cls.requires or "target" in cls.requires:
+        if "pixel" not in ld.meas:
+            return "the log has no image and target columns"
+        if not ld.sig.has_pixels:
+            return "the marker is never visible in the log"
+    return None
+
+
+@dataclass
+class _Design:
+    y: np.ndarray                 # (rows,) whitened residual
+    X: dict[str, np.ndarray]      # effect -> (rows, terms)
+    terms: dict[str, list[str]]
+    tidx: np.ndarray              # interval index of each row
+    chan: np.ndarray              # channel name of each row
+    touched: dict[str, np.ndarray]  # effect -> bool rows it acts on
+
+
+def design(ld: LogData, base: Model, names: Sequence[str]) -> _Design:
+    """Whitened residual of ``base`` and whitened, filtered regressors of ``names``."""
+    res = residuals(ld, base, whiten=True)
+    n = len(ld)
+    chans = [c for c in CHANNELS if c in res]
+    rows_y, rows_t, rows_c = [], [], []
+    for ch in chans:
+        r = res[ch]
+        for j in range(CHANNELS[ch]):
+            rows_y.append(r[:, j])
+            rows_t.append(np.arange(n))
+            rows_c.append(np.full(n, ch, dtype=object))
+    y = np.concatenate(rows_y)
+    tidx = np.concatenate(rows_t)
+    chan = np.concatenate(rows_c)
+    X, terms, touched = {}, {}, {}
+    for name in names:
+        regs = REGISTRY[name].regressors(ld.sig)
+        cols = []
+        for term, by_ch in regs.items():
+            col = []
+            for ch in chans:
+                x = by_ch.get(ch)
+                if x is None:
+                    col.append(np.zeros(n * CHANNELS[ch]))
+                    continue
+                x = np.nan_to_num(np.asarray(x, dtype=float))
+                if ch != "pixel":
+                    x = ld.smooth(x)
+                col.append((x / ld.floor[ch]).T.reshape(-1))
+            cols.append(np.concatenate(col))
+        X[name] = np.column_stack(cols)
+        terms[name] = list(regs)
+        touched[name] = np.any(X[name] != 0, axis=1)
+    return _Design(y=y, X=X, terms=terms, tidx=tidx, chan=chan, touched=touched)
+
+
+def _lstsq(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    if A.shape[1] == 0:
+        return np.zeros(0)
+    scale = np.sqrt(np.sum(A ** 2, axis=0)) + 1e-12
+    beta = np.linalg.lstsq(A / scale, b, rcond=1e-10)[0]
+    return beta / scale
+
+
+def _stack(D: _Design, names: Sequence[str], rows: np.ndarray) -> np.ndarray:
+    if not names:
+        return np.zeros((int(rows.sum()) if rows.dtype == bool else len(rows), 0))
+    return np.column_stack([D.X[n][rows] for n in names])
+
+
+def _sse(D: _Design, names, fit_rows, eval_rows) -> float:
+    A = _stack(D, names, fit_rows)
+    beta = _lstsq(A, D.y[fit_rows])
+    r = D.y[eval_rows] - _stack(D, names, eval_rows) @ beta
+    return float(np.sum(r ** 2))
+
+
+def _cv_sse(D: _Design, names, train: np.ndarray, blocks: list[np.ndarray]) -> float:
+    return sum(_sse(D, names, train & ~b, train & b) for b in blocks)
+
+
+def _split_coef(names, D: _Design, beta) -> dict[str, dict[str, float]]:
+    out, i = {}, 0
+    for n in names:
+        k = len(D.terms[n])
+        out[n] = dict(zip(D.terms[n], map(float, beta[i:i + k])))
+        i += k
+    return out
+
+
+def _bootstrap(D: _Design, names, train, rng, n_boot=100, block_intervals=50):
+    """Moving-block bootstrap of the coefficients over time (blocks of ``block_intervals``)."""
+    t_train = np.unique(D.tidx[train])
+    if not names or len(t_train) < 2 * block_intervals:
+        return {}
+    by_t = {}
+    order = np.argsort(D.tidx, kind="stable")
+    rows_sorted = order[train[order]]
+    t_sorted = D.tidx[rows_sorted]
+    starts = np.searchsorted(t_sorted, t_train)
+    ends = np.searchsorted(t_sorted, t_train, side="right")
+    for t, s, e in zip(t_train, starts, ends):
+        by_t[t] = rows_sorted[s:e]
+    nb = int(np.ceil(len(t_train) / block_intervals))
+    betas = []
+    for _ in range(n_boot):
+        picks = rng.integers(0, len(t_train) - block_intervals + 1, nb)
+        ts = np.concatenate([t_train[p:p + block_intervals] for p in picks])
+        rows = np.concatenate([by_t[t] for t in ts])
+        betas.append(_lstsq(_stack(D, names, rows), D.y[rows]))
+    return np.std(np.array(betas), axis=0)
+
+
+def _physical(D: _Design, selected, nm, train) -> bool:
+    """False when every coefficient that physics keeps >= 0 fits negative (no such effect)."""
+    nn = REGISTRY[nm].nonnegative
+    if not nn:
+        return True
+    beta = _lstsq(_stack(D, selected + [nm], train), D.y[train])
+    c = dict(zip(D.terms[nm], beta[-len(D.terms[nm]):]))
+    return any(c[k] > 0 for k in nn if k in c)
+
+
+def _error(res: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, float]:
+    out = {"translational": float(rms(np.linalg.norm(res["accel_world"][rows], axis=1))),
+           "rotational": float(rms(np.linalg.norm(res["alpha_body"][rows], axis=1)))}
+    if "pixel" in res:
+        px = res["pixel"][rows]
+        out["pixel"] = float(rms(np.linalg.norm(px[np.all(np.isfinite(px), axis=1)], axis=1)))
+    return out
+
+
+def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
+             base: Model | None = None, *, fit_fraction: float = 0.7, smooth_s: float = 0.4,
+             min_share: float = 0.01, min_floor: float = 0.1, min_t: float = 3.0,
+             ambiguity_ratio: float = 0.9, seed: int = 0) -> Diagnosis:
+    """Compare ``base`` (default: the nominal model) with ``log``, explain the residual with the
+    effects of ``library`` (default :data:`DEFAULT_LIBRARY`; user-registered effects too), add
+    the significant ones and measure the held-out error before and after.
+
+    See the module docstring for the method and the thresholds.
+    """
+    ld = log if isinstance(log, LogData) else prepare(log, smooth_s=smooth_s)
+    base = base or NominalModel()
+    names_all = list(library or DEFAULT_LIBRARY)
+    for n in names_all:
+        if n not in REGISTRY:
+            raise KeyError(f"unknown effect '{n}'; the catalog has: {', '.join(sorted(REGISTRY))}")
+        if not REGISTRY[n].fittable():
+            raise ValueError(f"effect '{n}' has no regressors and cannot be fitted")
+    unavailable = {n: why for n in names_all if (why := _available(REGISTRY[n], ld))}
+    names = [n for n in names_all if n not in unavailable]
+    D = design(ld, base, names)
+    n = len(ld)
+    split = int(round(fit_fraction * n))
+    gap = ld.window
+    finite = np.isfinite(D.y)
+    for nm in names:
+        finite &= np.all(np.isfinite(D.X[nm]), axis=1)
+    # outlier intervals (touch-down impacts, glitches): a residual beyond 10x the channel's
+    # median absolute residual and beyond 10 noise floors is left out of fit and test alike
+    out_t = np.zeros(n, dtype=bool)
+    comp = np.arange(len(D.y)) // n                      # one residual component per block
+    for c in np.unique(comp):
+        m = (comp == c) & np.isfinite(D.y)
+        if not m.any():
+            continue
+        dev = np.abs(D.y[m] - np.median(D.y[m]))
+        bad = (dev > 10 * np.median(dev)) & (dev > 10)
+        out_t[D.tidx[m][bad]] = True
+    keep_t = ~out_t
+    finite &= keep_t[D.tidx]
+    train = finite & (D.tidx < split - gap)
+    test = finite & (D.tidx >= split)
+    t_train = D.tidx[train]
+    edges = np.quantile(t_train, np.linspace(0, 1, 6)) if train.any() else np.zeros(6)
+    blocks = [(D.tidx >= a) & (D.tidx < b + (i == 4)) for i, (a, b) in
+              enumerate(zip(edges[:-1], edges[1:]))]
+    sst_cv = float(np.sum(D.y[train] ** 2)) or 1.0
+    sst_test = float(np.sum(D.y[test] ** 2)) or 1.0
+
+    # ---- forward selection over effects ------------------------------------------------
+    selected: list[str] = []
+    gains: dict[str, float] = {}
+    rivals: dict[str, list[tuple[str, float]]] = {}
+    cur = _cv_sse(D, [], train, blocks)
+    while True:
+        cand = {}
+        for nm in names:
+            if nm in selected or not _physical(D, selected, nm, train):
+                continue
+            cand[nm] = cur - _cv_sse(D, selected + [nm], train, blocks)
+        if not cand:
+            break
+        best = max(cand, key=cand.get)
+        g = cand[best]
+        n_touch = max(int((train & D.touched[best]).sum()), 1)
+        if g / max(cur, 1e-300) < min_share or g / n_touch < min_floor:
+            break
+        # a rival explaining nearly as much competes for the same residual, unless the chosen
+        # effect still explains a significant part beyond the rival (its physics tells it apart)
+        rv = []
+        for r, gr in cand.items():
+            if r == best or gr < ambiguity_ratio * g:
+                continue
+            beyond = (cur - gr) - _cv_sse(D, selected + [r, best], train, blocks)
+            if beyond / max(cur - gr, 1e-300) < min_share or beyond / n_touch < min_floor:
+                rv.append((r, gr / g))
+        selected.append(best)
+        gains[best] = g
+        rivals[best] = rv
+        cur -= g
+
+    # ---- coefficients, bootstrap, t-test -------------------------------------------------
+    rng = np.random.default_rng(seed)
+
+    def fit(sel):
+        beta = _lstsq(_stack(D, sel, train), D.y[train])
+        return beta, _split_coef(sel, D, beta)
+
+    beta, coefs = fit(selected)
+    std_all = _bootstrap(D, selected, train, rng)
+    weak = []
+    i = 0
+    for nm in selected:
+        k = len(D.terms[nm])
+        tstat = np.abs(beta[i:i + k]) / np.maximum(std_all[i:i + k], 1e-300) \
+            if len(std_all) else np.full(k, np.inf)
+        if np.max(tstat) < min_t:
+            weak.append(nm)
+        i += k
+    if weak:
+        selected = [s for s in selected if s not in weak]
+        beta, coefs = fit(selected)
+        std_all = _bootstrap(D, selected, train, rng)
+    stds = _split_coef(selected, D, std_all) if len(std_all) else {}
+
+    # ---- held-out shares -------------------------------------------------------------------
+    def test_sse(sel):
+        return _sse(D, sel, train, test)
+
+    shares = {}
+    prev = test_sse([])
+    for j, nm in enumerate(selected):
+        s = test_sse(selected[:j + 1])
+        shares[nm] = (prev - s) / sst_test
+        prev = s
+    for nm in names:
+        if nm not in selected:
+            shares[nm] = max(0.0, (prev - test_sse(selected + [nm])) / sst_test)
+
+    # ---- excitation of what was not selected -----------------------------------------------
+    # what a typical magnitude would add beyond anything the other effects could explain
+    excitation = {}
+    for nm in names:
+        typ = np.array([REGISTRY[nm].typical.get(tm, 0.0) for tm in D.terms[nm]])
+        c = D.X[nm][train] @ typ
+        A_oth = _stack(D, [o for o in names if o != nm and o not in REGISTRY[nm].implies
+                           and nm not in REGISTRY[o].implies], train)
+        if A_oth.shape[1]:
+            c = c - A_oth @ _lstsq(A_oth, c)
+        touch = D.touched[nm][train]
+        excitation[nm] = float(np.sqrt(np.mean(c[touch] ** 2))) if touch.any() else 0.0
+
+    # ---- the model with the effects added, and the errors -------------------------------
+    fitted = [FittedEffect(nm, coefs[nm], stds.get(nm, {})) for nm in selected]
+    # fitted coefficients are in whitened units already unwhitened: regressors were divided by
+    # the same floor as the residual, so the coefficients are physical.
+    after = AugmentedModel(base, fitted)
+    t_rows = (np.arange(n) >= split) & keep_t
+    err_before = _error(residuals(ld, base), t_rows)
+    err_after = _error(residuals(ld, after), t_rows)
+
+    # ---- findings ---------------------------------------------------------------------------
+    findings: list[Finding] = []
+    fitted_coefs = {fe.name: fe.coef for fe in fitted}
+    thr = np.sqrt(min_floor)
+    for nm in selected:
+        cls = REGISTRY[nm]
+        params = dict(coefs[nm])
+        try:
+            eff = cls.from_fit(coefs[nm], fitted_coefs)
+            for k, v in eff.params().items():
+                params.setdefault(k, v)
+        except (ValueError, NotImplementedError):
+            pass
+        amb = [r for r, _ in rivals.get(nm, []) if r not in selected]
+        status = "ambiguous" if amb else "significant"
+        msg = (f"competes with {', '.join(amb)} for the same residual: these data cannot tell "
+               f"them apart ({'; '.join(REGISTRY[a].excited_by for a in amb)})") if amb else ""
+        findings.append(Finding(nm, status, float(shares[nm]), params, stds.get(nm, {}),
+                                {**cls.coef_units, **cls().units()} if _default_ok(cls)
+                                else dict(cls.coef_units), float(gains.get(nm, 0.0) / sst_cv),
+                                excitation[nm], amb, msg))
+    rest = []
+    for nm in names:
+        if nm in selected:
+            continue
+        cls = REGISTRY[nm]
+        if excitation[nm] < thr:
+            status = "cannot tell"
+            msg = (f"the data cannot tell: a typical {nm} "
+                   f"({', '.join(f'{k}={v:g}' for k, v in cls.typical.items())}) would change "
+                   f"the residual by {excitation[nm]:.2f} noise floors, below the {thr:.2f} "
+                   f"needed; a flight that would excite it: {cls.excited_by}")
+        else:
+            status = "not significant"
+            msg = (f"excited ({excitation[nm]:.1f} noise floors at a typical magnitude) but not "
+                   f"found")
+        rest.append(Finding(nm, status, float(shares[nm]), {}, {}, dict(cls.coef_units),
+                            0.0, excitation[nm], [], msg))
+    rest.sort(key=lambda f: (-f.explained_fraction, f.name))
+    for nm, why in unavailable.items():
+        rest.append(Finding(nm, "unavailable", 0.0, message=f"cannot be fitted: {why}"))
+    findings.extend(rest)
+    floor = {f"{ch} [{CHANNEL_UNITS[ch]}]": [float(x) for x in ld.floor[ch]] for ch in ld.floor}
+    return Diagnosis(findings=findings, error_before=err_before, error_after=err_after,
+                     model_before=base, model_after=after, fitted=fitted, noise_floor=floor,
+                     n_fit=int(np.sum(np.arange(n) < split - gap)), n_test=int(t_rows.sum()),
+                     data=ld, split_index=split)
+
+
+def _default_ok(cls) -> bool:
+    try:
+        cls()
+        return True
+    except Exception:  # noqa: BLE001 - an effect without defaults simply has no field units
+        return False

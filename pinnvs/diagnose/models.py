@@ -1,0 +1,110 @@
+"""The model interface of the diagnosis, the nominal model, and a model with effects added.
+
+A diagnosis model maps :class:`~pinnvs.effects.signals.Signals` (state + held command, over
+``N`` intervals) to the translational acceleration (world ENU, [m/s^2]) and the angular
+acceleration (body FLU, [rad/s^2]), and optionally to the marker-centre pixel [px]. Anything
+with that :meth:`Model.predict` plugs into :func:`pinnvs.diagnose.compare` and
+:func:`pinnvs.diagnose.add` -- the learned models of later chapters (PINN, KNODE, GP) too.
+
+Note for the lead: :class:`NominalModel` writes the rigid body of Eq. (4) itself, against
+the logged commands; once ``pinnvs.nominal`` exists it should call that module instead.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from ..effects.base import REGISTRY, Effect
+from ..effects.signals import Signals
+
+__all__ = ["Model", "NominalModel", "AugmentedModel", "FittedEffect", "nominal_pixel"]
+
+
+@runtime_checkable
+class Model(Protocol):
+    """What diagnosis needs of a model."""
+
+    name: str
+
+    def predict(self, sig: Signals) -> dict[str, np.ndarray]:
+        """``{"accel_world": (N, 3), "alpha_body": (N, 3)[, "pixel": (N, 2)]}``."""
+        ...
+
+
+def rigid_body_accel(sig: Signals) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (4), the nominal multirotor: ``a = R e3 T / m - g e3`` [m/s^2] (world) and
+    ``alpha = J^-1 (M - w x J w)`` [rad/s^2] (body), from the nominal ``m``, ``J``, ``g``."""
+    a = sig.thrust_dir_world * (sig.thrust_N / sig.mass_kg)[:, None]
+    a[:, 2] -= sig.g
+    J = np.asarray(sig.inertia_kgm2)
+    Jw = sig.w_body * J
+    alpha = (sig.moments_body - np.cross(sig.w_body, Jw)) / J
+    return a, alpha
+
+
+def nominal_pixel(sig: Signals) -> np.ndarray | None:
+    """Pinhole projection of the target with the nominal camera, ``f (X/Z, Y/Z)`` [px]."""
+    if sig.p_cam_m is None or sig.f_px is None:
+        return None
+    return sig.f_px * sig.p_cam_m[:, :2] / sig.p_cam_m[:, 2:3]
+
+
+class NominalModel:
+    """The nominal model the sidecar describes (Eq. 4 and the nominal pinhole camera)."""
+
+    name = "nominal"
+
+    def predict(self, sig: Signals) -> dict[str, np.ndarray]:
+        a, alpha = rigid_body_accel(sig)
+        out = {"accel_world": a, "alpha_body": alpha}
+        px = nominal_pixel(sig)
+        if px is not None:
+            out["pixel"] = px
+        return out
+
+
+@dataclass
+class FittedEffect:
+    """An effect's fitted coefficients, their bootstrap standard deviations and units."""
+
+    name: str
+    coef: dict[str, float]
+    std: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def cls(self) -> type[Effect]:
+        return REGISTRY[self.name]
+
+    def contribution(self, sig: Signals) -> dict[str, np.ndarray]:
+        """What the effect adds in each channel, ``sum_c coef_c * regressor_c``."""
+        out: dict[str, np.ndarray] = {}
+        for term, chans in self.cls.regressors(sig).items():
+            c = self.coef.get(term, 0.0)
+            for ch, x in chans.items():
+                out[ch] = out.get(ch, 0.0) + c * np.nan_to_num(x)
+        return out
+
+
+class AugmentedModel:
+    """A base model with fitted effects added (the "add" step of diagnosis).
+
+    >>> from pinnvs.diagnose.models import AugmentedModel, NominalModel, FittedEffect
+    >>> m = AugmentedModel(NominalModel(), [FittedEffect("linear_drag", {"k_xy": 0.3})])
+    >>> m.name
+    'nominal + linear_drag'
+    """
+
+    def __init__(self, base: Model, effects: list[FittedEffect]):
+        self.base = base
+        self.effects = list(effects)
+        self.name = " + ".join([base.name] + [e.name for e in self.effects])
+
+    def predict(self, sig: Signals) -> dict[str, np.ndarray]:
+        out = {k: np.array(v, dtype=float, copy=True) for k, v in self.base.predict(sig).items()}
+        for fe in self.effects:
+            for ch, x in fe.contribution(sig).items():
+                if ch in out:
+                    out[ch] = out[ch] + x
+        return out

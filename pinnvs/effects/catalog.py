@@ -1,0 +1,708 @@
+"""The catalog of physical effects: each one named term with its formula, units and parameters.
+
+Every effect here is injected by the simulator through the hooks of
+:class:`pinnvs.effects.base.Effect` and, where the physics allows, fitted by
+:mod:`pinnvs.diagnose` through :meth:`regressors` (one formula for both sides: the regressor
+is the effect's formula with its parameter factored out, evaluated on what a log holds).
+
+Conventions: world ENU, body FLU, SI units; ``R`` is body->world; ``v`` the velocity in the
+world frame; ``P_xy = diag(1, 1, 0)``, ``P_z = diag(0, 0, 1)``; ``f_i`` the thrust of rotor
+``i`` [N] (PX4 order, see :mod:`pinnvs.sim.mixer`); ``T = sum f_i``; ``m``, ``J`` the
+nominal mass and inertia (the fit divides forces and torques by them, so a fitted
+coefficient is in the effect's own physical unit).
+
+Families:
+
+* aerodynamics: :class:`LinearDrag`, :class:`QuadraticDrag`, :class:`PolynomialDrag`,
+  :class:`Wind`, :class:`GroundEffect`;
+* actuators: :class:`MotorLag`, :class:`ThrustScale`, :class:`PropellerAsymmetry`,
+  :class:`PropellerElasticity`;
+* rigid body: :class:`TorqueBias` (centre-of-mass offset), :class:`VerticalForce`,
+  :class:`GaussianDisturbance` (the paper's N(0, 1) disturbance);
+* camera: :class:`CameraFocal`, :class:`CameraTilt`, :class:`PrincipalPoint`,
+  :class:`PixelNoise`, :class:`PixelLatency`.
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+from .base import CameraTruth, Effect, TruthState, register
+from .signals import Signals, allocation_matrix
+
+__all__ = ["LinearDrag", "QuadraticDrag", "PolynomialDrag", "Wind", "GroundEffect",
+           "MotorLag", "ThrustScale", "PropellerAsymmetry", "PropellerElasticity",
+           "TorqueBias", "VerticalForce", "GaussianDisturbance", "CameraFocal", "CameraTilt",
+           "PrincipalPoint", "PixelNoise", "PixelLatency", "rotation_xyz",
+           "ground_effect_thrust_ratio"]
+
+_P_XY = np.diag([1.0, 1.0, 0.0])
+_P_Z = np.diag([0.0, 0.0, 1.0])
+
+
+def _unit(unit: str, doc: str = "") -> dict:
+    return {"unit": unit, "doc": doc}
+
+
+def _drag_force_world(R: np.ndarray, v_rel_world: np.ndarray, k_xy: float, k_z: float
+                      ) -> np.ndarray:
+    """Rotor drag ``-R diag(k_xy, k_xy, k_z) R^T v_rel`` [N], world frame."""
+    v_body = R.T @ v_rel_world
+    return -R @ (np.array([k_xy, k_xy, k_z]) * v_body)
+
+
+def _proj_world(sig: Signals, P: np.ndarray, x_world: np.ndarray) -> np.ndarray:
+    """``R P R^T x`` for every row (x_world (N, 3) or (3,))."""
+    x = np.broadcast_to(x_world, (len(sig), 3))
+    return sig.body_to_world(sig.world_to_body(x) @ P.T)
+
+
+# =========================================================================================
+# aerodynamics
+# =========================================================================================
+@register
+@dataclass
+class LinearDrag(Effect):
+    """Rotor drag, linear in the body-frame velocity (blade flapping and induced drag).
+
+    ``F_world = -R diag(k_xy, k_xy, k_z) R^T v_world`` [N]. The classic first-order rotor
+    drag model of quadrotors (Mahony, Kumar & Corke 2012): horizontal body velocity tilts
+    the rotor discs back; ``k_xy`` is typically 0.1-0.5 N s/m for a 1.5 kg vehicle.
+    Fitted through ``-R P_xy R^T v / m`` and ``-R P_z R^T v / m``.
+    """
+
+    k_xy: float = 0.3
+    k_z: float = 0.1
+    name: ClassVar[str] = "linear_drag"
+    nonnegative: ClassVar[tuple[str, ...]] = ("k_xy", "k_z")
+    channel: ClassVar[str] = "translational"
+    typical: ClassVar[dict[str, float]] = {"k_xy": 0.1, "k_z": 0.1}
+    coef_units: ClassVar[dict[str, str]] = {"k_xy": "N s/m", "k_z": "N s/m"}
+    excited_by: ClassVar[str] = "any flight with horizontal speed (>= 0.5 m/s for k_xy) or " \
+                                "climbs and descents (for k_z)"
+
+    def __post_init__(self) -> None:
+        if self.k_xy < 0 or self.k_z < 0:
+            raise ValueError(f"linear_drag: k_xy, k_z [N s/m] must be >= 0, got "
+                             f"{self.k_xy}, {self.k_z}")
+
+    def wrench(self, s: TruthState, rng: np.random.Generator):
+        return _drag_force_world(s.R_world_body, s.v_world, self.k_xy, self.k_z), np.zeros(3)
+
+    @classmethod
+    def regressors(cls, sig: Signals):
+        return {"k_xy": {"accel_world": -_proj_world(sig, _P_XY, sig.v_world) / sig.mass_kg},
+                "k_z": {"accel_world": -_proj_world(sig, _P_Z, sig.v_world) / sig.mass_kg}}
+
+    @classmethod
+    def from_fit(cls, coef, fitted=None):
+        return cls(k_xy=max(coef.get("k_xy", 0.0), 0.0), k_z=max(coef.get("k_z", 0.0), 0.0))
+
+
+@register
+@dataclass
+class QuadraticDrag(Effect):
+    """Parasitic (airframe) drag, quadratic in the air speed.
+
+    ``F_world = -c |v| v`` [N] with ``c = rho C_d A / 2`` [N s^2/m^2]; for an F450 with
+    battery and camera, ``A ~ 0.05 m^2``, ``C_d ~ 1`` gives ``c ~ 0.03``. Fitted through
+    ``-|v| v / m``. Told apart from :class:`LinearDrag` only where the speed varies.
+    """
+
+    c: float = 0.1
+    name: ClassVar[str] = "quadratic_drag"
+    nonnegative: ClassVar[tuple[str, ...]] = ("c",)
+    typical: ClassVar[dict[str, float]] = {"c": 0.05}
+    coef_units: ClassVar[dict[str, str]] = {"c": "N s^2/m^2"}
+    excited_by: ClassVar[str] = "a flight whose speed varies over >= 1 m/s (a fast circle " \
+                                "or cardioid, or accelerating runs)"
+
+    def __post_init__(self) -> None:
+        if self.c < 0:
+            raise ValueError(f"quadratic_drag: c [N s^2/m^2] must be >= 0, got {self.c}")
+
+    def wrench(self, s, rng):
+        v = np.asarray(s.v_world, float)
+        return -self.c * np.linalg.norm(v) * v, np.zeros(3)
+
+    @classmethod
+    def regressors(cls, sig):
+        v = sig.v_world
+        return {"c": {"accel_world": -np.linalg.norm(v, axis=1)[:, None] * v / sig.mass_kg}}
+
+    @classmethod
+    def from_fit(cls, coef, fitted=None):
+        return cls(c=max(coef.get("c", 0.0), 0.0))
+
+
+@register
+@dataclass
+class PolynomialDrag(Effect):
+    """Polynomial aerodynamic drag (the paper's Gazebo ingredient, Section V-A).
+
+    ``F_world = -(c1 + c2 |v| + c3 |v|^2) v`` [N]: isotropic drag of first, second and
+    third order in the speed. Fitted through ``-|v|^(n-1) v / m``; its first two terms
+    overlap :class:`LinearDrag` and :class:`QuadraticDrag`, so it is not in the default
+    diagnosis library.
+    """
+
+    c1: float = 0.1
+    c2: float = 0.05
+    c3: float = 0.01
+    name: ClassVar[str] = "polynomial_drag"
+    nonnegative: ClassVar[tuple[str, ...]] = ("c1", "c2", "c3")
+    typical: ClassVar[dict[str, float]] = {"c1": 0.1, "c2": 0.05, "c3": 0.02}
+    coef_units: ClassVar[dict[str, str]] = {"c1": "N s/m", "c2": "N s^2/m^2",
+                                            "c3": "N s^3/m^3"}
+    excited_by: ClassVar[str] = "a flight whose speed varies over >= 1.5 m/s"
+
+    def wrench(self, s, rng):
+        v = np.asarray(s.v_world, float)
+        sp = np.linalg.norm(v)
+        return -(self.c1 + self.c2 * sp + self.c3 * sp ** 2) * v, np.zeros(3)
+
+    @classmethod
+    def regressors(cls, sig):
+        v = sig.v_world
+        sp = np.linalg.norm(v, axis=1)[:, None]
+        return {f"c{n}": {"accel_world": -sp ** (n - 1) * v / sig.mass_kg} for n in (1, 2, 3)}
+
+    @classmethod
+    def from_fit(cls, coef, fitted=None):
+        return cls(**{k: coef.get(k, 0.0) for k in ("c1", "c2", "c3")})
+
+
+@register
+@dataclass
+class Wind(Effect):
+    """A constant wind, acting through the rotor drag on the air-relative velocity.
+
+    ``F_world = -R D R^T (v - w)`` [N] with ``D = diag(k_xy, k_xy, k_z)`` and the wind
+    ``w = (vx, vy, vz)`` [m/s], world ENU. Expanding, ``-R D R^T v`` is
+    :class:`LinearDrag` (this effect already contains it: do not add both to one flight)
+    and ``+R D R^T w`` is the wind's own signature, an almost constant force along the wind.
+    The fit sees that part through ``R P_xy R^T e_x / m`` and ``R P_xy R^T e_y / m`` with
+    coefficients ``F_x = k_xy vx``, ``F_y = k_xy vy`` [N]; the wind speed follows when the
+    same fit finds the drag ``k_xy``, so wind and drag are told apart by their physics
+    (drag grows with the velocity, the wind force does not). Vertical wind is injected but
+    not fitted (at hover it is indistinguishable from a vertical force).
+    """
+
+    vx: float = 2.0
+    vy: float = 0.0
+    vz: float = 0.0
+    k_xy: float = 0.3
+    k_z: float = 0.1
+    name: ClassVar[str] = "wind"
+    typical: ClassVar[dict[str, float]] = {"Fx_N": 0.2, "Fy_N": 0.2}
+    coef_units: ClassVar[dict[str, str]] = {"Fx_N": "N", "Fy_N": "N"}
+    excited_by: ClassVar[str] = "any flight (the wind force is there at hover)"
+    implies: ClassVar[tuple[str, ...]] = ("linear_drag",)
+
+    def wrench(self, s, rng):
+        w = np.array([self.vx, self.vy, self.vz])
+        return _drag_force_world(s.R_world_body, s.v_world - w, self.k_xy, self.k_z), np.zeros(3)
+
+    @classmethod
+    def regressors(cls, sig):
+        ex, ey = np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+        return {"Fx_N": {"accel_world": _proj_world(sig, _P_XY, ex) / sig.mass_kg},
+                "Fy_N": {"accel_world": _proj_world(sig, _P_XY, ey) / sig.mass_kg}}
+
+    @classmethod
+    def from_fit(cls, coef, fitted=None):
+        k = (fitted or {}).get("linear_drag", {}).get("k_xy", 0.0)
+        if k <= 1e-3:
+            raise ValueError("wind: the wind speed needs the drag coefficient k_xy, which the "
+                             "fit did not find; only the force F = k_xy w is known")
+        return cls(vx=coef.get("Fx_N", 0.0) / k, vy=coef.get("Fy_N", 0.0) / k, k_xy=k,
+                   k_z=(fitted or {}).get("linear_drag", {}).get("k_z", 0.0))
+
+
+def ground_effect_thrust_ratio(height_m, rotor_radius_m: float):
+    """Cheeseman-Bennett ground effect: ``T_IGE / T_OGE = 1 / (1 - (R / 4h)^2)``.
+
+    ``height_m`` is clamped to ``>= R / 2`` (the formula's validity ends there: ratio 4/3).
+    """
+    h = np.maximum(np.asarray(height_m, dtype=float), 0.5 * rotor_radius_m)
+    return 1.0 / (1.0 - (rotor_radius_m / (4.0 * h)) ** 2)
+
+
+@register
+@dataclass
+class GroundEffect(Effect):
+    """More thrust near the ground (Cheeseman & Bennett 1955).
+
+    ``F_world = R e3 T (1 / (1 - (rho / 4h)^2) - 1)`` [N] with the rotor radius ``rho``
+    [m] (0.127 m for the F450's 10-inch propellers) and ``h`` the height above the ground
+    [m]. To first order in ``(rho / 4h)^2`` the extra acceleration is
+    ``rho^2 * R e3 T / (16 h^2 m)``: the fit's regressor, with coefficient ``rho^2`` [m^2].
+    At 4 m it is 6e-5 of the thrust: only low hovers and landings excite it.
+    """
+
+    rotor_radius_m: float = 0.127
+    name: ClassVar[str] = "ground_effect"
+    nonnegative: ClassVar[tuple[str, ...]] = ("rho2_m2",)
+    typical: ClassVar[dict[str, float]] = {"rho2_m2": 0.127 ** 2}
+    coef_units: ClassVar[dict[str, str]] = {"rho2_m2": "m^2"}
+    excited_by: ClassVar[str] = "a landing, or a hover below 0.5 m above the ground"
+
+    def wrench(self, s, rng):
+        T = float(np.sum(s.rotor_thrust_N))
+        gain = ground_effect_thrust_ratio(s.height_agl_m, self.rotor_radius_m) - 1.0
+        return s.R_world_body[:, 2] * T * float(gain), np.zeros(3)
+
+    @classmethod
+    def regressors(cls, sig):
+        h = np.maximum(sig.height_m, 0.05)
+        a = sig.thrust_dir_world * (sig.thrust_N / (16.0 * h ** 2 * sig.mass_kg))[:, None]
+        return {"rho2_m2": {"accel_world": a}}
+
+    @classmethod
+    def from_fit(cls, coef, fitted=None):
+        return cls(rotor_radius_m=float(np.sqrt(max(coef.get("rho2_m2", 0.0), 0.0))))
+
+
+# =========================================================================================
+# actuators
+# =========================================================================================
+@register
+@dataclass
+class MotorLag(Effect):
+    """First-order thrust response of each rotor (motor and propeller inertia).
+
+    ``tau df_i/dt = f_i,cmd - f_i`` with the time constant ``tau`` [s] (20-80 ms for
+    10-inch propellers). Exactly discretised per physics step,
+    ``f_i <- f_i + (f_cmd - f_i)(1 - exp(-dt / tau))``. To first order in ``tau`` the
+    produced thrust and moments are the commanded ones minus ``tau`` times their rate, so the
+    fit's regressors are ``-R e3 dT/dt / m`` and ``-J^-1 dM/dt``, coefficient ``tau``.
+    A smooth path barely excites it.
+    """
+
+    tau_s: float = 0.05
+    name: ClassVar[str] = "motor_lag"
+    nonnegative: ClassVar[tuple[str, ...]] = ("tau_s",)
+    channel: ClassVar[str] = "actuator"
+    typical: ClassVar[dict[str, float]] = {"tau_s": 0.03}
+    coef_units: ClassVar[dict[str, str]] = {"tau_s": "s"}
+    excited_by: ClassVar[str] = "a flight with fast thrust and moment changes (steps of the " \
+                                "set point, aggressive landing, attitude doublets)"
+
+    def __post_init__(self) -> None:
+        if self.tau_s <= 0:
+            raise ValueError(f"motor_lag: tau_s [s] must be > 0, got {self.tau_s}")
+
+    def actuate(self, thrust_cmd_N, thrust_prev_N, dt, s):
+        a = 1.0 - np.exp(-dt / self.tau_s)
+        return thrust_prev_N + (thrust_cmd_N - thrust_prev_N) * a
+
+    @classmethod
+    def regressors(cls, sig):
+        return {"tau_s": {"accel_world": -sig.thrust_dir_world
+                          * (sig.thrust_rate / sig.mass_kg)[:, None],
+                          "alpha_body": -sig.body_alpha(sig.moments_rate)}}
+
+    @classmethod
+    def from_fit(cls, coef, fitted=None):
+        return cls(tau_s=max(coef.get("tau_s", 0.0), 1e-4))
+
+
+@register
+@dataclass
+class ThrustScale(Effect):
+    """All rotors push ``scale`` times what the mixer asks (thrust coefficient error).
+
+    ``f_i = scale * f_i,cmd``. Equivalent, in the translational dynamics, to a mass
+    mismatch ``m_true = m / scale``. Fitted through ``R e3 T / m`` and ``J^-1 M`` (the
+    moments scale too), coefficient ``delta = scale - 1``. At a steady hover ``R e3 T / m``
+    equals ``g e3``, so it competes with :class:`VerticalForce`; thrust changes (climbs,
+    descents, tilted accelerations) tell them apart.
+    """
+
+    scale: float = 0.9
+    name: ClassVar[str] = "thrust_scale"
+    channel: ClassVar[str] = "actuator"
+    typical: ClassVar[dict[str, float]] = {"delta": 0.05}
+    coef_units: ClassVar[dict[str, str]] = {"delta": "-"}
+    excited_by: ClassVar[str] = "any flight; apart from a vertical force only with thrust " \
+                                "changes (climbs, descents, a landing)"
+
+    def __post_init__(self) -> None:
+        if self.scale <= 0:
+            raise ValueError(f"thrust_scale: scale [-] must be > 0, got {self.scale}")
+
+    def actuate(self, thrust_cmd_N, thrust_prev_N, dt, s):
+        return self.scale * np.asarray(thrust_cmd_N, float)
+
+    @classmethod
+    def regressors(cls, sig):
+        return {"delta": {"accel_world": sig.thrust_dir_world
+                          * (sig.thrust_N / sig.mass_kg)[:, None],
+                          "alpha_body": sig.body_alpha(sig.moments_body)}}
+
+    @classmethod
+    def from_fit(cls, coef, fitted=None):
+        return cls(scale=1.0 + coef.get("delta", 0.0))
+
+
+def _rotor_channels(sig: Signals, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-rotor thrusts ``f`` (N, 4) -> (accel_world (N, 4, 3), alpha_body (N, 4, 3))."""
+    A = allocation_matrix(sig.arm_length_m, sig.yaw_moment_coeff_m)  # (4, 4)
+    acc = sig.thrust_dir_world[:, None, :] * (f / sig.mass_kg)[:, :, None]
+    torque = f[:, :, None] * A[1:].T[None, :, :]  # (N, 4 rotors, 3)
+    return acc, torque / np.asarray(sig.inertia_kgm2)
+
+
+@register
+@dataclass
+class PropellerAsymmetry(Effect):
+    """Unequal rotors (asymmetric propeller voltages, Section V-A): ``f_i = (1 + d_i) f_i,cmd``.
+
+    The reaction yaw torque follows the produced thrust. Fitted per rotor through the
+    rotor's own force and moments (``d_1 .. d_4``). At a steady hover its signature is that
+    of :class:`ThrustScale` plus :class:`TorqueBias` plus a yaw torque, so it is not in the
+    default diagnosis library (ask for it by name).
+    """
+
+    d1: float = 0.03
+    d2: float = -0.03
+    d3: float = 0.0
+    d4: float = 0.0
+    name: ClassVar[str] = "propeller_asymmetry"
+    channel: ClassVar[str] = "actuator"
+    typical: ClassVar[dict[str, float]] = {f"d{i}": 0.02 for i in range(1, 5)}
+    coef_units: ClassVar[dict[str, str]] = {f"d{i}": "-" for i in range(1, 5)}
+    excited_by: ClassVar[str] = "any flight (yaw torque); apart from thrust_scale and " \
+                                "torque_bias only with large differential thrust"
+
+    def actuate(self, thrust_cmd_N, thrust_prev_N, dt, s):
+        return np.asarray(thrust_cmd_N, float) * (1.0 + np.array([self.d1, self.d2, self.d3,
+                                                                  self.d4]))
+
+    @classmethod
+    def regressors(cls, sig):
+        acc, alpha = _rotor_channels(sig, sig.rotor_thrust_N)
+        return {f"d{i + 1}": {"accel_world": acc[:, i], "alpha_body": alpha[:, i]}
+                for i in range(4)}
+
+    @classmethod
+    def from_fit(cls, coef, fitted=None):
+        return cls(**{f"d{i}": coef.get(f"d{i}", 0.0) for i in range(1, 5)})
+
+
+@register
+@dataclass
+class PropellerElasticity(Effect):
+    """Flexible blades twist under load (Section V-A's "propeller elasticity").
+
+    The blade's pitch, hence its thrust coefficient, falls with the load: to first order
+    ``f_i = f_i,cmd - e f_i,cmd^2`` with ``e`` [1/N] (a few per cent of thrust lost at the
+    rotor's maximum). An assumption of ours: the paper names the effect without a formula.
+    Fitted through ``-f_i^2`` in force and moments (one coefficient ``e``).
+    """
+
+    e_per_N: float = 0.01
+    name: ClassVar[str] = "propeller_elasticity"
+    channel: ClassVar[str] = "actuator"
+    typical: ClassVar[dict[str, float]] = {"e_per_N": 0.005}
+    coef_units: ClassVar[dict[str, str]] = {"e_per_N": "1/N"}
+    excited_by: ClassVar[str] = "thrust changes (climbs, landings); at hover it is a " \
+                                "thrust scale"
+
+    def actuate(self, thrust_cmd_N, thrust_prev_N, dt, s):
+        f = np.maximum(np.asarray(thrust_cmd_N, float), 0.0)
+        return f - self.e_per_N * f ** 2
+
+    @classmethod
+    def regressors(cls, sig):
+        acc, alpha = _rotor_channels(sig, np.maximum(sig.rotor_thrust_N, 0.0) ** 2)
+        return {"e_per_N": {"accel_world": -acc.sum(axis=1), "alpha_body": -alpha.sum(axis=1)}}
+
+    @classmethod
+    def from_fit(cls, coef, fitted=None):
+        return cls(e_per_N=coef.get("e_per_N", 0.0))
+
+
+# =========================================================================================
+# rigid body
+# =========================================================================================
+@register
+@dataclass
+class TorqueBias(Effect):
+    """Centre of mass displaced by ``(com_x_m, com_y_m)`` [m] (body FLU) from the rotors' centre.
+
+    The thrust then acts off the centre of mass: ``tau_body = -r x (T e3) =
+    (-r_y T, r_x T, 0)`` [N m] (a CoM forward of centre pitches the nose down). Fitted
+    through ``J^-1 (0, T, 0)`` (coefficient ``com_x_m``) and ``J^-1 (-T, 0, 0)``
+    (``com_y_m``).
+    """
+
+    com_x_m: float = 0.01
+    com_y_m: float = 0.0
+    name: ClassVar[str] = "torque_bias"
+    channel: ClassVar[str] = "rotational"
+    typical: ClassVar[dict[str, float]] = {"com_x_m": 0.003, "com_y_m": 0.003}
+    coef_units: ClassVar[dict[str, str]] = {"com_x_m": "m", "com_y_m": "m"}
+    excited_by: ClassVar[str] = "any flight (the torque is there at hover)"
+
+    def wrench(self, s, rng):
+        T = float(np.sum(s.rotor_thrust_N))
+        return np.zeros(3), np.array([-self.com_y_m * T, self.com_x_m * T, 0.0])
+
+    @classmethod
+    def regressors(cls, sig):
+        z = np.zeros(len(sig))
+        T = sig.thrust_N
+        return {"com_x_m": {"alpha_body": sig.body_alpha(np.column_stack([z, T, z]))},
+                "com_y_m": {"alpha_body": sig.body_alpha(np.column_stack([-T, z, z]))}}
+
+    @classmethod
+    def from_fit(cls, coef, fitted=None):
+        return cls(com_x_m=coef.get("com_x_m", 0.0), com_y_m=coef.get("com_y_m", 0.0))
+
+
+@register
+@dataclass
+class VerticalForce(Effect):
+    """A constant vertical force ``F_world = (0, 0, force_z_N)`` [N].
+
+    An unmodelled payload's weight, a tether, or a wrong ``g`` in the model. Fitted through
+    ``e3 / m``. Competes with :class:`ThrustScale` at hover (see there).
+    """
+
+    force_z_N: float = -1.0
+    name: ClassVar[str] = "vertical_force"
+    typical: ClassVar[dict[str, float]] = {"force_z_N": 0.5}
+    coef_units: ClassVar[dict[str, str]] = {"force_z_N": "N"}
+    excited_by: ClassVar[str] = "any flight"
+
+    def wrench(self, s, rng):
+        return np.array([0.0, 0.0, self.force_z_N]), np.zeros(3)
+
+    @classmethod
+    def regressors(cls, sig):
+        a = np.zeros((len(sig), 3))
+        a[:, 2] = 1.0 / sig.mass_kg
+        return {"force_z_N": {"accel_world": a}}
+
+    @classmethod
+    def from_fit(cls, coef, fitted=None):
+        return cls(force_z_N=coef.get("force_z_N", 0.0))
+
+
+@register
+@dataclass
+class GaussianDisturbance(Effect):
+    """Random force and torque, ``N(0, sigma^2)`` per axis (the paper's N(0, 1), Section V-A).
+
+    A new value is drawn every ``hold_s`` [s] and held (band-limited: white noise at the
+    physics rate would average away). Force in the world frame [N], torque in the body frame
+    [N m]. Not fittable: it has no regressor, it raises the noise floor.
+    """
+
+    sigma_force_N: float = 1.0
+    sigma_torque_Nm: float = 0.0
+    hold_s: float = 0.02
+    name: ClassVar[str] = "gaussian_disturbance"
+
+    def __post_init__(self) -> None:
+        if self.hold_s <= 0 or self.sigma_force_N < 0 or self.sigma_torque_Nm < 0:
+            raise ValueError("gaussian_disturbance: sigma_force_N [N], sigma_torque_Nm [N m] "
+                             "must be >= 0 and hold_s [s] > 0")
+        self._next_t = -np.inf
+        self._value = (np.zeros(3), np.zeros(3))
+
+    def reset(self, rng):
+        self._next_t = -np.inf
+
+    def wrench(self, s, rng):
+        if s.t >= self._next_t:
+            self._value = (rng.normal(0.0, self.sigma_force_N, 3),
+                           rng.normal(0.0, self.sigma_torque_Nm, 3))
+            self._next_t = s.t + self.hold_s
+        return self._value[0].copy(), self._value[1].copy()
+
+
+# =========================================================================================
+# camera
+# =========================================================================================
+def rotation_xyz(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
+    """``Rx(roll) Ry(pitch) Rz(yaw)`` about the camera's own x, y, z axes."""
+    cr, sr = np.cos(roll_rad), np.sin(roll_rad)
+    cp, sp = np.cos(pitch_rad), np.sin(pitch_rad)
+    cy, sy = np.cos(yaw_rad), np.sin(yaw_rad)
+    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return Rx @ Ry @ Rz
+
+
+def _pinhole(p_cam: np.ndarray, f_px: float) -> np.ndarray:
+    """``(u, v) = f (X/Z, Y/Z)`` [px] relative to the principal point, (N, 2)."""
+    return f_px * p_cam[:, :2] / p_cam[:, 2:3]
+
+
+@register
+@dataclass
+class CameraFocal(Effect):
+    """The camera's true focal length is ``scale`` times the nominal one (uncalibrated camera).
+
+    ``u = scale f X_c / Z_c`` [px]. Fitted on the marker centre's pixel through the nominal
+    projection ``f X_c / Z_c`` (coefficient ``delta = scale - 1``); needs image and target
+    columns.
+    """
+
+    scale: float = 1.1
+    name: ClassVar[str] = "camera_focal"
+    channel: ClassVar[str] = "camera"
+    typical: ClassVar[dict[str, float]] = {"delta": 0.03}
+    coef_units: ClassVar[dict[str, str]] = {"delta": "-"}
+    requires: ClassVar[tuple[str, ...]] = ("image", "target")
+    excited_by: ClassVar[str] = "a flight where the marker moves away from the image centre"
+
+    def __post_init__(self) -> None:
+        if self.scale <= 0:
+            raise ValueError(f"camera_focal: scale [-] must be > 0, got {self.scale}")
+
+    def camera(self, cam: CameraTruth) -> CameraTruth:
+        return CameraTruth(cam.f_px * self.scale, cam.R_body_cam, cam.t_body_cam_m)
+
+    @classmethod
+    def regressors(cls, sig):
+        return {"delta": {"pixel": _pinhole(sig.p_cam_m, sig.f_px)}}
+
+    @classmethod
+    def from_fit(cls, coef, fitted=None):
+        return cls(scale=1.0 + coef.get("delta", 0.0))
+
+
+@register
+@dataclass
+class CameraTilt(Effect):
+    """The camera is mounted rotated by ``roll, pitch, yaw`` [rad] about its own x, y, z axes.
+
+    ``R_body_cam,true = R_body_cam,nominal Rx(roll) Ry(pitch) Rz(yaw)``, so a point seen at
+    ``p`` by the nominal camera is at ``R_delta^T p`` in the true one. Fitted on the marker
+    centre's pixel through the derivative of the projection with respect to each angle at
+    zero (small angles): ``d p / d a_i = p x e_i``.
+    """
+
+    roll_rad: float = 0.03
+    pitch_rad: float = 0.0
+    yaw_rad: float = 0.0
+    name: ClassVar[str] = "camera_tilt"
+    channel: ClassVar[str] = "camera"
+    typical: ClassVar[dict[str, float]] = {"roll_rad": 0.01, "pitch_rad": 0.01,
+                                           "yaw_rad": 0.01}
+    coef_units: ClassVar[dict[str, str]] = {"roll_rad": "rad", "pitch_rad": "rad",
+                                            "yaw_rad": "rad"}
+    requires: ClassVar[tuple[str, ...]] = ("image", "target")
+    excited_by: ClassVar[str] = "any flight with the marker in view (yaw: the marker off " \
+                                "the image centre)"
+
+    def camera(self, cam: CameraTruth) -> CameraTruth:
+        R = cam.R_body_cam @ rotation_xyz(self.roll_rad, self.pitch_rad, self.yaw_rad)
+        return CameraTruth(cam.f_px, R, cam.t_body_cam_m)
+
+    @classmethod
+    def regressors(cls, sig):
+        p = sig.p_cam_m
+        f = sig.f_px
+        out = {}
+        for name, e in zip(("roll_rad", "pitch_rad", "yaw_rad"), np.eye(3)):
+            dp = np.cross(p, e)
+            z = p[:, 2:3]
+            out[name] = {"pixel": f * (dp[:, :2] / z - p[:, :2] * dp[:, 2:3] / z ** 2)}
+        return out
+
+    @classmethod
+    def from_fit(cls, coef, fitted=None):
+        return cls(**{k: coef.get(k, 0.0) for k in ("roll_rad", "pitch_rad", "yaw_rad")})
+
+
+@register
+@dataclass
+class PrincipalPoint(Effect):
+    """The principal point is off the image centre by ``(cx_px, cy_px)`` [px] (partly
+    calibrated camera): measured pixels are shifted by that offset. Near the image centre
+    it is indistinguishable from a small :class:`CameraTilt`, so it is not in the default
+    diagnosis library."""
+
+    cx_px: float = 3.0
+    cy_px: float = -2.0
+    name: ClassVar[str] = "principal_point"
+    channel: ClassVar[str] = "camera"
+    typical: ClassVar[dict[str, float]] = {"cx_px": 2.0, "cy_px": 2.0}
+    coef_units: ClassVar[dict[str, str]] = {"cx_px": "px", "cy_px": "px"}
+    requires: ClassVar[tuple[str, ...]] = ("image", "target")
+    excited_by: ClassVar[str] = "the marker far off the image centre (to tell it from tilt)"
+
+    def corrupt_pixels(self, uv_px, t, rng):
+        return np.asarray(uv_px, float) + np.array([self.cx_px, self.cy_px])
+
+    @classmethod
+    def regressors(cls, sig):
+        n = len(sig)
+        return {"cx_px": {"pixel": np.column_stack([np.ones(n), np.zeros(n)])},
+                "cy_px": {"pixel": np.column_stack([np.zeros(n), np.ones(n)])}}
+
+    @classmethod
+    def from_fit(cls, coef, fitted=None):
+        return cls(cx_px=coef.get("cx_px", 0.0), cy_px=coef.get("cy_px", 0.0))
+
+
+@register
+@dataclass
+class PixelNoise(Effect):
+    """Corner detection noise ``N(0, sigma_px^2)`` [px] per coordinate, and frame dropouts
+    with probability ``dropout`` [-]. Not fittable (it is the image channel's noise floor)."""
+
+    sigma_px: float = 0.5
+    dropout: float = 0.0
+    name: ClassVar[str] = "pixel_noise"
+    channel: ClassVar[str] = "camera"
+
+    def __post_init__(self) -> None:
+        if self.sigma_px < 0 or not 0 <= self.dropout < 1:
+            raise ValueError("pixel_noise: sigma_px [px] must be >= 0 and dropout [-] in [0, 1)")
+
+    def corrupt_pixels(self, uv_px, t, rng):
+        if self.dropout > 0 and rng.random() < self.dropout:
+            return None
+        uv = np.asarray(uv_px, float)
+        return uv + rng.normal(0.0, self.sigma_px, uv.shape)
+
+
+@register
+@dataclass
+class PixelLatency(Effect):
+    """Image latency: the features measured at ``t`` are those of ``t - delay_s`` [s].
+
+    Frames older than the delay are kept in a buffer; until the first delayed frame exists
+    nothing is measured. Not fitted by the diagnosis.
+    """
+
+    delay_s: float = 0.05
+    name: ClassVar[str] = "pixel_latency"
+    channel: ClassVar[str] = "camera"
+
+    def __post_init__(self) -> None:
+        if self.delay_s < 0:
+            raise ValueError(f"pixel_latency: delay_s [s] must be >= 0, got {self.delay_s}")
+        self._buf: deque = deque()
+
+    def reset(self, rng):
+        self._buf = deque()
+
+    def corrupt_pixels(self, uv_px, t, rng):
+        self._buf.append((t, np.array(uv_px, float)))
+        out = None
+        while self._buf and self._buf[0][0] <= t - self.delay_s + 1e-9:
+            out = self._buf.popleft()[1]
+        if out is not None:
+            # keep the frame just delivered as the newest candidate for the next call
+            self._buf.appendleft((t - self.delay_s, out))
+        return out

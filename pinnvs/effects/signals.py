@@ -1,0 +1,132 @@
+"""What the fitting side of an effect sees: signals computed from a flight log.
+
+:class:`Signals` holds, for ``N`` log intervals ``[t_k, t_{k+1}]``, the measured state at the
+interval's midpoint and the command held over it (a log row's command is what the
+controller sent at ``t_k``, applied until ``t_{k+1}``). Every effect's
+:meth:`~pinnvs.effects.base.Effect.regressors` is a function of these arrays only, so it can
+be evaluated on a log (diagnosis) and on a predicted state (multi-step rollouts) alike.
+
+Channels of a regressor (what one unit of the effect's coefficient adds):
+
+* ``"accel_world"``: translational acceleration, world ENU [m/s^2], ``(N, 3)``;
+* ``"alpha_body"``: angular acceleration, body FLU [rad/s^2], ``(N, 3)``;
+* ``"pixel"``: marker-centre pixel position [px], ``(N, 2)``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Signals", "CHANNELS", "CHANNEL_UNITS", "allocation_matrix"]
+
+#: channel name -> number of components.
+CHANNELS = {"accel_world": 3, "alpha_body": 3, "pixel": 2}
+CHANNEL_UNITS = {"accel_world": "m/s^2", "alpha_body": "rad/s^2", "pixel": "px"}
+
+
+def allocation_matrix(arm_length_m: float, yaw_moment_coeff_m: float) -> np.ndarray:
+    """``[T, Mx, My, Mz] = A @ f`` for the quad-X of :mod:`pinnvs.sim.mixer` (PX4 order).
+
+    Rotor ``i`` at ``(x_i, y_i)`` [m] in body FLU pushing ``f_i`` [N] along body +z gives the
+    moment ``r_i x f_i e3 = (y_i f_i, -x_i f_i, 0)`` and the reaction yaw torque
+    ``s_i k_m f_i``. Same geometry as the mixer; kept here so that the fitting side does not
+    import the simulator.
+    """
+    a = arm_length_m / np.sqrt(2.0)
+    pos = np.array([[a, -a], [-a, a], [a, a], [-a, -a]])
+    yaw_sign = np.array([-1.0, -1.0, 1.0, 1.0])
+    return np.vstack([np.ones(4), pos[:, 1], -pos[:, 0], yaw_sign * yaw_moment_coeff_m])
+
+
+@dataclass
+class Signals:
+    """Measured and commanded signals over ``N`` samples (see the module docstring).
+
+    Attributes:
+        t: time [s], (N,).
+        dt: duration of each interval [s], (N,).
+        p_world: position, world ENU [m], (N, 3).
+        v_world: velocity, world ENU [m/s], (N, 3).
+        R_wb: rotation body->world, (N, 3, 3).
+        w_body: angular rate, body FLU [rad/s], (N, 3).
+        thrust_N: commanded collective thrust [N], (N,).
+        moments_body: commanded body moments [N m], (N, 3).
+        thrust_rate: backward difference of the commanded thrust [N/s], (N,).
+        moments_rate: backward difference of the commanded moments [N m/s], (N, 3).
+        height_m: height of the body above the ground plane [m], (N,).
+        mass_kg, inertia_kgm2, g: the nominal parameters from the sidecar.
+        arm_length_m, yaw_moment_coeff_m: rotor geometry (sidecar, or Table I defaults).
+        uv_meas_px: measured marker-centre pixel [px], (N, 2) or None.
+        p_cam_m: marker centre in the nominal camera frame [m], (N, 3) or None.
+        f_px: nominal focal length [px] or None.
+        pixel_ok: rows where ``uv_meas_px`` and ``p_cam_m`` are usable, (N,) bool.
+    """
+
+    t: np.ndarray
+    dt: np.ndarray
+    p_world: np.ndarray
+    v_world: np.ndarray
+    R_wb: np.ndarray
+    w_body: np.ndarray
+    thrust_N: np.ndarray
+    moments_body: np.ndarray
+    thrust_rate: np.ndarray
+    moments_rate: np.ndarray
+    height_m: np.ndarray
+    mass_kg: float
+    inertia_kgm2: np.ndarray
+    g: float
+    arm_length_m: float = 0.225
+    yaw_moment_coeff_m: float = 0.016
+    uv_meas_px: np.ndarray | None = None
+    p_cam_m: np.ndarray | None = None
+    f_px: float | None = None
+    pixel_ok: np.ndarray | None = field(default=None)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @property
+    def v_body(self) -> np.ndarray:
+        """Velocity in the body frame [m/s], (N, 3)."""
+        return np.einsum("nji,nj->ni", self.R_wb, self.v_world)
+
+    @property
+    def thrust_dir_world(self) -> np.ndarray:
+        """Body +z axis in the world frame, ``R e3``, (N, 3)."""
+        return self.R_wb[:, :, 2]
+
+    @property
+    def rotor_thrust_N(self) -> np.ndarray:
+        """Rotor thrusts [N] (N, 4) that the commanded thrust and moments ask the mixer for."""
+        A = allocation_matrix(self.arm_length_m, self.yaw_moment_coeff_m)
+        wrench = np.column_stack([self.thrust_N, self.moments_body])
+        return wrench @ np.linalg.inv(A).T
+
+    @property
+    def has_pixels(self) -> bool:
+        return self.uv_meas_px is not None and self.pixel_ok is not None \
+            and bool(np.any(self.pixel_ok))
+
+    def world_accel(self, force_world_N: np.ndarray) -> np.ndarray:
+        """A world force [N] (N, 3) as an acceleration [m/s^2] of the nominal mass."""
+        return np.asarray(force_world_N) / self.mass_kg
+
+    def body_alpha(self, torque_body_Nm: np.ndarray) -> np.ndarray:
+        """A body torque [N m] (N, 3) as an angular acceleration [rad/s^2], ``J^-1 tau``."""
+        return np.asarray(torque_body_Nm) / np.asarray(self.inertia_kgm2)
+
+    def body_to_world(self, x_body: np.ndarray) -> np.ndarray:
+        return np.einsum("nij,nj->ni", self.R_wb, x_body)
+
+    def world_to_body(self, x_world: np.ndarray) -> np.ndarray:
+        return np.einsum("nji,nj->ni", self.R_wb, x_world)
+
+    def subset(self, idx: np.ndarray) -> "Signals":
+        """The rows ``idx`` (an index or boolean array)."""
+        kw = {}
+        for name, val in self.__dict__.items():
+            kw[name] = val[idx] if isinstance(val, np.ndarray) and val.ndim >= 1 \
+                and name != "inertia_kgm2" else val
+        return Signals(**kw)

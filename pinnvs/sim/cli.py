@@ -1,0 +1,78 @@
+"""``python -m pinnvs simulate``: fly the MuJoCo simulator and write a flight log + sidecar.
+
+Example (the issue's done-when run)::
+
+    python -m pinnvs simulate --trajectory lemniscate --radius 1 --speed 0.5 --altitude 4 \
+        --duration 20 --controller pid --camera projected --seed 0 --out run.parquet
+
+``--effects`` takes catalog specs ``NAME[:k=v,...]`` (several allowed) or a preset name
+(``gazebo``, ``real``). The log's format follows the suffix (``.parquet`` or ``.csv``); the
+sidecar is written beside it (``run.json``). A summary (visibility, tracking error) is printed.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+# before anything imports mujoco: headless rendering (the CLI imports every command module)
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+
+__all__ = ["add_arguments", "run", "summarize"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--trajectory", choices=("circle", "cardioid", "lemniscate"),
+                   default="lemniscate", help="AGV path (default: lemniscate)")
+    p.add_argument("--radius", type=float, default=1.0, help="path radius [m] (default 1)")
+    p.add_argument("--speed", type=float, default=0.5, help="AGV path speed [m/s] (default 0.5)")
+    p.add_argument("--altitude", type=float, default=4.0, help="tracking altitude [m] (default 4)")
+    p.add_argument("--duration", type=float, default=20.0, help="flight length [s] (default 20)")
+    p.add_argument("--controller", choices=("pid",), default="pid", help="controller (pid)")
+    p.add_argument("--task", choices=("track", "land"), default="track",
+                   help="track the AGV, or land on it (default track)")
+    p.add_argument("--camera", choices=("projected", "rendered"), default="projected",
+                   help="camera mode (default projected)")
+    p.add_argument("--effects", nargs="*", default=[], metavar="NAME[:k=v,...]|PRESET",
+                   help="physical effects to switch on, or a preset (gazebo, real)")
+    p.add_argument("--hide-effects", action="store_true",
+                   help="do not name the effects in the sidecar (hidden-effect tests)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--log-hz", type=float, default=50.0, help="log rate [Hz] (default 50)")
+    p.add_argument("--out", required=True, help="log file, .parquet or .csv")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def summarize(log) -> dict:
+    """Visibility and horizontal tracking error after the first 5 s."""
+    d = log.data
+    e = np.hypot(d["x"] - d["tx"], d["y"] - d["ty"]).to_numpy()
+    late = d["t"].to_numpy() >= 5.0
+    rms = float(np.sqrt(np.mean(e[late] ** 2))) if late.any() else float("nan")
+    return {"samples": len(d), "visible_fraction": float(d["visible"].mean()),
+            "horizontal_rms_after_5s_m": rms, "status": log.meta.get("status", "?")}
+
+
+def run(args: argparse.Namespace) -> int:
+    from .runner import fly
+
+    if not str(args.out).lower().endswith((".parquet", ".csv")):
+        print(f"error: --out must end in .parquet or .csv, got {args.out}", file=sys.stderr)
+        return 2
+    try:
+        log = fly(trajectory=args.trajectory, radius_m=args.radius, speed_mps=args.speed,
+                  altitude_m=args.altitude, duration_s=args.duration, controller=args.controller,
+                  camera=args.camera, effects=args.effects, seed=args.seed, task=args.task,
+                  log_hz=args.log_hz, progress=not args.no_progress,
+                  record_effects=not args.hide_effects)
+    except (ValueError, KeyError, TypeError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    path = log.save(args.out)
+    s = summarize(log)
+    print(f"wrote {path} and {path.with_suffix('.json')}: {s['samples']} samples, marker visible "
+          f"{100 * s['visible_fraction']:.1f} %, horizontal RMS after 5 s "
+          f"{s['horizontal_rms_after_5s_m']:.3f} m, status {s['status']}")
+    return 0

@@ -1,0 +1,327 @@
+"""The MuJoCo plant: rigid-body physics of the quadrotor, the AGV, and the effect hooks (READY).
+
+:class:`Plant` is the only place where the simulator's truth lives. Per physics step
+(``physics_hz``, 1 kHz by default) it runs, for a held command ``(thrust_N, moments_body_Nm)``:
+
+1. ``mix`` (:mod:`pinnvs.sim.mixer`) -> commanded rotor thrusts (4,) [N];
+2. each effect's :meth:`~pinnvs.effects.base.Effect.actuate` in order (motor lag, thrust
+   scale, asymmetry ...), given the previous step's produced thrusts;
+3. clip each rotor to ``[0, max_rotor_thrust_N]`` -> MuJoCo's four rotor actuators (thrust
+   along the hub's +z and reaction torque ``+/- k_m f``);
+4. the sum of each effect's :meth:`~pinnvs.effects.base.Effect.wrench` (force in the world
+   frame at the centre of mass, torque in the body frame) -> ``data.xfrc_applied``;
+5. ``mj_step``.
+
+When no effect overrides ``actuate`` or ``wrench`` the command is constant over the hold, and
+the plant hands MuJoCo all the steps at once (``mj_step(..., nstep=n)``): same physics, no
+per-step Python. The AGV (a mocap body) is moved along its trajectory once per ``step`` call.
+
+:meth:`Plant.measure` returns what a real vehicle's estimator and LiDAR give (state and range),
+:meth:`Plant.truth` the truth that effects see; a controller must only ever get the former.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+import mujoco  # noqa: E402
+
+from ..effects.base import CameraTruth, Effect, TruthState  # noqa: E402
+from ..frames import R_BODY_CAM_NOMINAL, rotmat_to_quat  # noqa: E402
+from ..params import TABLE_I, MultirotorParams  # noqa: E402
+from .mixer import allocation_matrix, mix  # noqa: E402
+from .scene import GEOMETRY, SceneGeometry, build_model, marker_corners_marker_m  # noqa: E402
+from .trajectories import Trajectory  # noqa: E402
+
+__all__ = ["Measurement", "Plant"]
+
+#: MuJoCo camera axes in our camera frame: x_mj = x_c, y_mj = -y_c, z_mj = -z_c.
+_R_CAM_MJCAM = np.diag([1.0, -1.0, -1.0])
+
+
+@dataclass
+class Measurement:
+    """What a real vehicle measures (its state estimate and its range sensor), SI units.
+
+    Attributes:
+        t: time [s].
+        p_world: position [m], world ENU, (3,).
+        v_world: velocity [m/s], world ENU, (3,).
+        q_wb: body-to-world unit quaternion, scalar first, (4,).
+        w_body: body angular rate [rad/s], FLU, (3,).
+        range_m: range along the sensor axis (body -z) [m]; NaN when nothing is within 40 m.
+    """
+
+    t: float
+    p_world: np.ndarray
+    v_world: np.ndarray
+    q_wb: np.ndarray
+    w_body: np.ndarray
+    range_m: float
+
+
+def _overrides(effect: Effect, hook: str) -> bool:
+    return getattr(type(effect), hook) is not getattr(Effect, hook)
+
+
+class Plant:
+    """The MuJoCo quadrotor (+ ground vehicle with its ArUco marker when a path is given).
+
+    Args:
+        params: the vehicle's *true* nominal parameters (Table I by default).
+        effects: :class:`~pinnvs.effects.base.Effect` objects injected into the physics and
+            the camera, in order.
+        seed: seeds the generator handed to the effects.
+        physics_hz: physics rate [Hz] (>= 500).
+        agv_trajectory: the AGV's path (:mod:`pinnvs.sim.trajectories`); ``None`` parks the
+            AGV at the origin.
+        geometry: sizes of camera mount, legs, AGV (:class:`~pinnvs.sim.scene.SceneGeometry`).
+    """
+
+    def __init__(self, params: MultirotorParams = TABLE_I, effects: Sequence[Effect] = (),
+                 seed: int = 0, physics_hz: float = 1000.0,
+                 agv_trajectory: Trajectory | None = None,
+                 geometry: SceneGeometry = GEOMETRY):
+        if not physics_hz >= 500.0:
+            raise ValueError(f"physics_hz must be >= 500 Hz, got {physics_hz!r}")
+        for e in effects:
+            if not isinstance(e, Effect):
+                raise TypeError(f"effects must be pinnvs.effects Effect objects, got "
+                                f"{type(e).__name__} ({e!r})")
+        self.params = params
+        self.geometry = geometry
+        self.physics_hz = float(physics_hz)
+        self.dt = 1.0 / self.physics_hz
+        self.effects = list(effects)
+        self.seed = seed
+        self.agv_trajectory = agv_trajectory
+        self.model = build_model(params, self.physics_hz, geometry)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self._quad = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "quad")
+        self._agv_mocap = int(m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "agv")])
+        self._cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "down")
+        self._range_adr = int(m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "range")])
+        self._cam_pos0 = m.cam_pos[self._cam].copy()
+        self._cam_quat0 = m.cam_quat[self._cam].copy()
+        self._cam_fovy0 = float(m.cam_fovy[self._cam])
+        self._wrench_fx = [e for e in self.effects if _overrides(e, "wrench")]
+        self._actuate_fx = [e for e in self.effects if _overrides(e, "actuate")]
+        self._fmax = float(params.max_rotor_thrust_N)
+        self._renderer = None
+        self._A_inv = np.linalg.inv(allocation_matrix(params)).tolist()
+        #: how often the AGV (a mocap body) is moved along its path while the vehicle is high
+        #: (it is moved every step when contacts are on, and before every rendered frame) [s]
+        self.agv_update_s = 0.02
+        self._agv_t = -math.inf
+        #: above this height of the feet [m] the collision pipeline is skipped
+        self.contact_margin_m = 0.5
+        self._contact_ceiling_m = geometry.agv_top_m + self.contact_margin_m
+        self._no_contact = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+        self._contacts_off = False
+        self.marker_corners_m = marker_corners_marker_m(params.camera.marker_size_m)
+        self.reset()
+
+    # -- setup -----------------------------------------------------------------------------
+    def reset(self, p_world=(0.0, 0.0, 4.0), yaw_rad: float = 0.0, v_world=(0.0, 0.0, 0.0)
+              ) -> None:
+        """Start a flight: pose, velocity, zero body rate, rotors at hover thrust, t = 0."""
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        self.rng = np.random.default_rng(self.seed)
+        d.qpos[0:3] = p_world
+        d.qpos[3:7] = [math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)]
+        d.qvel[0:3] = v_world
+        self.rotor_thrust_N = mix(self.params.hover_thrust_N, np.zeros(3), self.params)
+        self.thrust_cmd_N = self.params.hover_thrust_N
+        for e in self.effects:
+            e.reset(self.rng)
+        # the true camera: nominal, then each effect's view of it
+        cam = CameraTruth(f_px=self.params.camera.f_px, R_body_cam=R_BODY_CAM_NOMINAL.copy(),
+                          t_body_cam_m=np.array(self.geometry.t_body_cam_m, dtype=float))
+        for e in self.effects:
+            cam = e.camera(cam)
+        self.camera_truth = cam
+        R_body_mjcam = np.asarray(cam.R_body_cam) @ _R_CAM_MJCAM
+        m.cam_quat[self._cam] = rotmat_to_quat(R_body_mjcam)
+        m.cam_pos[self._cam] = cam.t_body_cam_m
+        h = self.params.camera.height_px
+        m.cam_fovy[self._cam] = math.degrees(2.0 * math.atan(h / (2.0 * cam.f_px)))
+        self._move_agv(0.0)
+        self._contacts_off = False
+        m.opt.disableflags &= ~self._no_contact
+        self._update_contacts()
+        mujoco.mj_forward(m, d)
+
+    # -- time --------------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Simulation time [s]."""
+        return float(self.data.time)
+
+    def _move_agv(self, t: float) -> None:
+        if self.agv_trajectory is None:
+            return
+        x, y, _, _, yaw = self.agv_trajectory.state(t)
+        self.data.mocap_pos[self._agv_mocap] = (x, y, 0.0)
+        self.data.mocap_quat[self._agv_mocap] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        self._agv_t = t
+
+    def _update_contacts(self) -> None:
+        """Collisions only matter near the ground or the AGV: skip the collision pipeline
+        while the feet are more than ``contact_margin_m`` above the AGV's top (same physics,
+        less work: nothing can touch up there)."""
+        high = self.data.qpos[2] - self.geometry.leg_drop_m > self._contact_ceiling_m
+        if high != self._contacts_off:
+            self._contacts_off = high
+            if high:
+                self.model.opt.disableflags |= self._no_contact
+            else:
+                self.model.opt.disableflags &= ~self._no_contact
+
+    def step(self, thrust_N: float, moments_body_Nm, duration_s: float) -> None:
+        """Hold a command for ``duration_s`` [s] (a whole number of physics steps).
+
+        Args:
+            thrust_N: commanded collective thrust along body +z [N].
+            moments_body_Nm: commanded body moments (3,) [N m], FLU.
+            duration_s: how long to hold it [s].
+        """
+        n = int(round(duration_s * self.physics_hz))
+        if n < 1 or abs(n - duration_s * self.physics_hz) > 1e-6 * max(1, n):
+            raise ValueError(f"duration_s = {duration_s!r} s must be a positive whole number of "
+                             f"physics steps of {self.dt:g} s")
+        mx, my, mz = (float(v) for v in moments_body_Nm)
+        self.step_n(float(thrust_N), mx, my, mz, n)
+
+    def step_n(self, thrust_N: float, mx: float, my: float, mz: float, n: int) -> None:
+        """:meth:`step` for ``n`` physics steps, floats in (the closed loop's fast path)."""
+        if not (math.isfinite(thrust_N) and math.isfinite(mx) and math.isfinite(my)
+                and math.isfinite(mz)):
+            raise ValueError(f"non-finite command: thrust {thrust_N!r} N, moments "
+                             f"({mx!r}, {my!r}, {mz!r}) N m")
+        m, d = self.model, self.data
+        self._update_contacts()
+        if self.agv_trajectory is not None and (
+                not self._contacts_off or d.time - self._agv_t >= self.agv_update_s - 1e-9):
+            self._move_agv(float(d.time))
+        self.thrust_cmd_N = thrust_N
+        a = self._A_inv
+        f_cmd = [a[i][0] * thrust_N + a[i][1] * mx + a[i][2] * my + a[i][3] * mz
+                 for i in range(4)]
+        if not self._wrench_fx and not self._actuate_fx:
+            fmax = self._fmax
+            f = [0.0 if fi < 0.0 else (fmax if fi > fmax else fi) for fi in f_cmd]
+            d.ctrl[:] = f
+            self.rotor_thrust_N = f
+            mujoco.mj_step(m, d, nstep=n)
+            return
+        f_cmd = np.array(f_cmd)
+        xfrc = d.xfrc_applied[self._quad]
+        for _ in range(n):
+            s = self.truth()
+            f = f_cmd
+            for e in self._actuate_fx:
+                f = np.asarray(e.actuate(f, np.asarray(self.rotor_thrust_N, dtype=float),
+                                         self.dt, s), dtype=float)
+            f = np.clip(f, 0.0, self._fmax)
+            self.rotor_thrust_N = f
+            d.ctrl[:] = f
+            force_w = np.zeros(3)
+            torque_b = np.zeros(3)
+            if self._wrench_fx:
+                s.rotor_thrust_N = f
+                for e in self._wrench_fx:
+                    fw, tb = e.wrench(s, self.rng)
+                    force_w += fw
+                    torque_b += tb
+            xfrc[0:3] = force_w
+            xfrc[3:6] = s.R_world_body @ torque_b
+            mujoco.mj_step(m, d)
+            if d.qpos[2] - self.geometry.leg_drop_m <= self._contact_ceiling_m + 0.05:
+                self._update_contacts()
+        xfrc[:] = 0.0
+
+    # -- what is known -----------------------------------------------------------------------
+    def _R_world_body(self) -> np.ndarray:
+        R = np.empty(9)
+        mujoco.mju_quat2Mat(R, self.data.qpos[3:7])
+        return R.reshape(3, 3)
+
+    def truth(self) -> TruthState:
+        """The simulator's truth now (for effects and for logs of the target; never a controller)."""
+        d = self.data
+        return TruthState(t=float(d.time), p_world=d.qpos[0:3].copy(), v_world=d.qvel[0:3].copy(),
+                          R_world_body=self._R_world_body(), w_body=d.qvel[3:6].copy(),
+                          rotor_thrust_N=np.array(self.rotor_thrust_N, dtype=float),
+                          thrust_cmd_N=self.thrust_cmd_N, height_agl_m=float(d.qpos[2]),
+                          dt=self.dt)
+
+    def attitude_rates(self) -> tuple[list[float], list[float]]:
+        """``(q_wb [qw, qx, qy, qz], w_body [rad/s])`` as floats: the same perfect estimator as
+        :meth:`measure`, for the 250 Hz inner loop."""
+        d = self.data
+        return d.qpos[3:7].tolist(), d.qvel[3:6].tolist()
+
+    def measure(self) -> Measurement:
+        """State estimate and range (perfect estimator: the rigid body's state; the range is
+        MuJoCo's rangefinder, evaluated at the start of the last physics step)."""
+        d = self.data
+        q = d.qpos[3:7].copy()
+        q /= np.linalg.norm(q)
+        if q[0] < 0:
+            q = -q
+        r = float(d.sensordata[self._range_adr])
+        return Measurement(t=float(d.time), p_world=d.qpos[0:3].copy(), v_world=d.qvel[0:3].copy(),
+                           q_wb=q, w_body=d.qvel[3:6].copy(), range_m=r if r >= 0 else math.nan)
+
+    # -- the target and the camera (the vision module uses these) -------------------------
+    def agv_state(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """AGV marker centre (3,) [m], velocity (2,) [m/s], heading [rad] at the current time."""
+        top = self.geometry.agv_top_m
+        if self.agv_trajectory is None:
+            return np.array([0.0, 0.0, top]), np.zeros(2), 0.0
+        x, y, vx, vy, yaw = self.agv_trajectory.state(self.t)
+        return np.array([x, y, top]), np.array([vx, vy]), yaw
+
+    def marker_corners_world(self) -> np.ndarray:
+        """The marker's four corners in the world [m], (4, 3), ArUco order, now."""
+        c, _, yaw = self.agv_state()
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        R = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+        return c + self.marker_corners_m @ R.T
+
+    def camera_pose_world(self) -> tuple[np.ndarray, np.ndarray]:
+        """True camera pose now: ``(R_world_cam (3, 3), p_world_cam (3,) [m])``."""
+        R_wb = self._R_world_body()
+        cam = self.camera_truth
+        return R_wb @ cam.R_body_cam, self.data.qpos[0:3] + R_wb @ cam.t_body_cam_m
+
+    def render(self) -> np.ndarray:
+        """The downward camera's RGB image now, (height, width, 3) uint8 (EGL, offscreen)."""
+        if self._renderer is None:
+            cam = self.params.camera
+            self._renderer = mujoco.Renderer(self.model, cam.height_px, cam.width_px)
+            self._scene_option = mujoco.MjvOption()
+            self._scene_option.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = False
+        self._move_agv(self.t)
+        mujoco.mj_forward(self.model, self.data)
+        self._renderer.update_scene(self.data, camera=self._cam, scene_option=self._scene_option)
+        return self._renderer.render()
+
+    def close(self) -> None:
+        """Release the renderer's GL context (call before the interpreter exits)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __enter__(self) -> "Plant":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,248 @@
+"""The closed loop (READY): plant, camera, controller, inner loop, and the flight log.
+
+:func:`fly` runs, for each outer-loop tick (``rates.outer_hz``, 50 Hz as in the paper):
+
+1. a camera frame when one is due (``camera_hz``, the outer rate by default), projected or
+   rendered (:mod:`pinnvs.sim.vision`);
+2. the controller's :meth:`~pinnvs.control.base.Controller.update` on an
+   :class:`~pinnvs.control.base.Observation` (state estimate, the latest image features,
+   range, the nominal vehicle) -> a :class:`~pinnvs.control.base.Command`;
+3. ``inner_hz / outer_hz`` inner-loop ticks (250 Hz): the attitude (or rate) controller turns
+   the setpoint into body moments, and the plant holds them for one inner period of physics
+   (``physics_hz``, 1 kHz).
+
+The log (:class:`pinnvs.logs.FlightLog`) has one row per ``1 / log_hz``: the measured state at
+``t``, the command issued at ``t`` (thrust; moments = mean of the inner-loop moments over
+``[t, t + dt)``), the image features the controller saw at ``t``, the range (``depth``) and the
+AGV's marker centre and velocity (``tx ty tz tvx tvy``). The sidecar holds the nominal vehicle
+and camera (what a user's model is told), never the effects' truth; ``record_effects=False``
+hides even their names (for hidden-effect tests).
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+
+from ..control.attitude import AttitudeController, RateController
+from ..control.base import Command, Controller, Observation
+from ..control.pid import ImagePID
+from ..effects.base import Effect
+from ..frames import R_BODY_CAM_NOMINAL
+from ..logs import IMAGE_COLUMNS, FlightLog
+from ..params import LOOP_RATES, TABLE_I, LoopRates, MultirotorParams
+from .plant import Plant
+from .trajectories import Trajectory, make_trajectory
+from .vision import make_camera
+
+__all__ = ["fly", "resolve_effects", "make_controller", "LOG_COLUMNS"]
+
+LOG_COLUMNS = ("t", "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz",
+               "thrust", "mx", "my", "mz") + IMAGE_COLUMNS + ("visible", "depth", "tx", "ty",
+                                                              "tz", "tvx", "tvy")
+
+
+def resolve_effects(effects, rng: np.random.Generator | None = None) -> list[Effect]:
+    """Effect objects from a mix of objects, ``"name:k=v,..."`` specs and preset names."""
+    from ..effects import base
+
+    out: list[Effect] = []
+    if effects is None:
+        return out
+    if isinstance(effects, (str, Effect)):
+        effects = [effects]
+    for e in effects:
+        if isinstance(e, Effect):
+            out.append(e)
+            continue
+        if not isinstance(e, str):
+            raise TypeError(f"an effect must be an Effect or a string, got {type(e).__name__}")
+        try:   # the concrete catalog and presets (engineer C's modules) register on import
+            import pinnvs.effects as _fx  # noqa: F401
+            from ..effects import presets as _presets
+        except ImportError:
+            _presets = None
+        name = e.partition(":")[0].strip()
+        if _presets is not None and name in getattr(_presets, "PRESETS", {}) and ":" not in e:
+            out.extend(_presets.preset(name, rng if rng is not None else np.random.default_rng(0)))
+        else:
+            out.append(base.parse_effect_spec(e))
+    return out
+
+
+def make_controller(controller, altitude_m: float, task: str) -> Controller:
+    """A controller by name (``"pid"``) or the object itself."""
+    if isinstance(controller, Controller):
+        return controller
+    if controller == "pid":
+        return ImagePID(altitude_m=altitude_m, task=task)
+    raise ValueError(f"unknown controller {controller!r}; use 'pid' or pass a Controller")
+
+
+def _ratio(a: float, b: float, what: str) -> int:
+    n = int(round(a / b))
+    if n < 1 or abs(n * b - a) > 1e-9 * a:
+        raise ValueError(f"{what}: {a:g} Hz is not a whole multiple of {b:g} Hz")
+    return n
+
+
+def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
+        speed_mps: float = 0.5, altitude_m: float = 4.0, duration_s: float = 20.0,
+        controller: str | Controller = "pid", camera: str = "projected",
+        effects: Sequence[Effect | str] = (), seed: int = 0,
+        params: MultirotorParams = TABLE_I, task: str = "track", log_hz: float = 50.0,
+        progress: bool = False, record_effects: bool = True,
+        physics_hz: float | None = None, rates: LoopRates = LOOP_RATES,
+        camera_hz: float | None = None, start_offset_m=(0.0, 0.0),
+        start_yaw_rad: float = 0.0, true_params: MultirotorParams | None = None,
+        keep_images: int = 0) -> FlightLog:
+    """Fly one closed-loop flight in the MuJoCo simulator and return its log.
+
+    Args:
+        trajectory: AGV path name (``circle``, ``cardioid``, ``lemniscate``) or object.
+        radius_m, speed_mps: the path's radius [m] and constant speed [m/s].
+        altitude_m: tracking altitude [m] (and start altitude).
+        duration_s: flight length [s].
+        controller: ``"pid"`` (:class:`~pinnvs.control.pid.ImagePID`) or a Controller.
+        camera: ``"projected"`` or ``"rendered"``.
+        effects: Effect objects, ``"name:k=v"`` specs, or a preset name (``"gazebo"``).
+        seed: seeds the effects' randomness (same seed -> identical log).
+        params: the *nominal* vehicle: what the controller and the sidecar are told.
+        task: ``"track"`` or ``"land"`` (the flight ends 0.5 s after touch-down).
+        log_hz: log rate [Hz] (a divisor of the outer-loop rate).
+        progress: show a tqdm progress bar.
+        record_effects: list the effects by name in the sidecar (False for hidden tests).
+        physics_hz: physics rate [Hz] (default ``rates.physics_hz``).
+        rates: loop rates (outer 50 Hz, inner 250 Hz).
+        camera_hz: camera frame rate [Hz] (a divisor of the outer rate; default: outer rate).
+        start_offset_m: vehicle's horizontal start offset from the AGV (x, y) [m].
+        start_yaw_rad: vehicle's start yaw [rad].
+        true_params: the simulated vehicle if it differs from the nominal one (e.g. a mass
+            mismatch); default ``params``.
+        keep_images: keep the first this-many rendered frames in ``log.images`` (rendered).
+    Returns:
+        a validated :class:`~pinnvs.logs.FlightLog`.
+    """
+    physics_hz = float(physics_hz or rates.physics_hz)
+    outer_hz, inner_hz = float(rates.outer_hz), float(rates.inner_hz)
+    ctrl = make_controller(controller, altitude_m, task)
+    outer_hz = float(getattr(ctrl, "rate_hz", outer_hz))
+    n_inner = _ratio(inner_hz, outer_hz, "inner loop / outer loop")
+    _ratio(physics_hz, inner_hz, "physics / inner loop")
+    n_log = _ratio(outer_hz, log_hz, "outer loop / log rate")
+    n_cam = _ratio(outer_hz, camera_hz or outer_hz, "outer loop / camera rate")
+    path = make_trajectory(trajectory, radius_m=radius_m, speed_mps=speed_mps)
+    rng = np.random.default_rng(seed)
+    fx = resolve_effects(effects, rng)
+    plant = Plant(params=true_params or params, effects=fx, seed=seed, physics_hz=physics_hz,
+                  agv_trajectory=path)
+    cam = make_camera(camera, plant, **({"keep_image": True} if camera == "rendered"
+                                        and keep_images else {}))
+    att = AttitudeController(params, rates)
+    rate_ctrl = RateController(params, rates)
+    x0, y0 = path.position(0.0)
+    plant.reset(p_world=(x0 + start_offset_m[0], y0 + start_offset_m[1], altitude_m),
+                yaw_rad=start_yaw_rad)
+    ctrl.reset()
+    att.reset()
+    rate_ctrl.reset()
+    t_body_cam = np.asarray(plant.geometry.t_body_cam_m, dtype=float)
+
+    n_outer = int(round(duration_s * outer_hz))
+    dt_inner = 1.0 / inner_hz
+    rows: list[list[float]] = []
+    images: list[np.ndarray] = []
+    frame = None
+    msum = [0.0, 0.0, 0.0]
+    row: list[float] | None = None
+    stop_at: int | None = None
+    status = "ok"
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=n_outer, desc=f"fly {path.name} ({camera})", unit="tick", leave=False)
+    try:
+        for k in range(n_outer):
+            meas = plant.measure()
+            if k % n_cam == 0 or frame is None:
+                frame = cam.observe()
+                if frame.image is not None and len(images) < keep_images:
+                    images.append(frame.image)
+            obs = Observation(t=meas.t, p_world=meas.p_world, v_world=meas.v_world,
+                              q_wb=meas.q_wb, w_body=meas.w_body, uv_px=frame.uv_px,
+                              visible=frame.visible, image_t=frame.t, range_m=meas.range_m,
+                              params=params, t_body_cam_m=t_body_cam)
+            cmd: Command = ctrl.update(obs)
+            if k % n_log == 0:
+                if row is not None:
+                    row[15:18] = [m_ / (n_inner * n_log) for m_ in msum]
+                    rows.append(row)
+                msum = [0.0, 0.0, 0.0]
+                c, vt, _ = plant.agv_state()
+                row = [meas.t, *meas.p_world, *meas.v_world, *meas.q_wb, *meas.w_body,
+                       cmd.thrust_N, 0.0, 0.0, 0.0, *frame.uv_px.ravel(), float(frame.visible),
+                       meas.range_m, c[0], c[1], c[2], vt[0], vt[1]]
+            n_phys = int(round(physics_hz / inner_hz))
+            if cmd.q_des_wb is not None:
+                q_des = [float(v) for v in cmd.q_des_wb]
+            elif cmd.w_des_body is not None:
+                w_des = [float(v) for v in cmd.w_des_body]
+            else:
+                M_fixed = tuple(float(v) for v in cmd.moments_body_Nm)
+            thrust = float(cmd.thrust_N)
+            for j in range(n_inner):
+                q, w = plant.attitude_rates()
+                if cmd.q_des_wb is not None:
+                    M = att.moments_f(q, w, q_des, cmd.yaw_rate_des)
+                elif cmd.w_des_body is not None:
+                    M = rate_ctrl.moments_f(w[0], w[1], w[2], *w_des)
+                else:
+                    M = M_fixed
+                msum[0] += M[0]
+                msum[1] += M[1]
+                msum[2] += M[2]
+                plant.step_n(thrust, M[0], M[1], M[2], n_phys)
+            if bar is not None:
+                bar.update(1)
+            if not np.all(np.isfinite(plant.data.qpos)):
+                status = "diverged"
+                break
+            if stop_at is None and ctrl.finished:
+                stop_at = k + int(round(0.5 * outer_hz))
+            if stop_at is not None and k >= stop_at:
+                status = "landed"
+                break
+        if row is not None:
+            n_done = (k % n_log + 1) * n_inner
+            row[15:18] = [m_ / n_done for m_ in msum]
+            rows.append(row)
+    finally:
+        if bar is not None:
+            bar.close()
+        cam.close()
+        plant.close()
+
+    df = pd.DataFrame(rows, columns=list(LOG_COLUMNS))
+    df["visible"] = df["visible"].astype(np.int8)
+    cp = params.camera
+    meta = {
+        "mass": params.mass_kg, "inertia": list(params.inertia_kgm2), "g": params.g_mps2,
+        "dt": 1.0 / log_hz, "f": cp.f_px, "width": cp.width_px, "height": cp.height_px,
+        "marker_size": cp.marker_size_m, "source": "pinnvs.sim", "seed": int(seed),
+        "trajectory": {"name": path.name, "radius_m": path.radius_m,
+                       "speed_mps": path.speed_mps},
+        "altitude_m": altitude_m, "task": task, "controller": getattr(ctrl, "name", "controller"),
+        "camera": camera, "camera_hz": outer_hz / n_cam, "physics_hz": physics_hz,
+        "outer_hz": outer_hz, "inner_hz": inner_hz, "status": status,
+        "R_body_cam": R_BODY_CAM_NOMINAL.tolist(),
+        "t_body_cam": t_body_cam.tolist(),
+        "arm_length": params.arm_length_m, "yaw_moment_coeff": params.yaw_moment_coeff_m,
+        "max_rotor_thrust": params.max_rotor_thrust_N,
+        "effects": ([str(e) for e in fx] if record_effects else "hidden"),
+    }
+    log = FlightLog(df, meta)
+    if keep_images:
+        log.images = images  # type: ignore[attr-defined]
+    return log

@@ -1,0 +1,203 @@
+"""The downward camera, two modes: *projected* (pinhole, fast) and *rendered* (MuJoCo + ArUco).
+
+Both return the marker's four corners, ArUco order, as the paper's n = 4 points of interest,
+in pixels relative to the principal point (``u = f X_c / Z_c``, ``v = f Y_c / Z_c``, camera
+frame of :data:`pinnvs.frames.R_BODY_CAM_NOMINAL`), plus a visibility flag. Both use the
+*true* camera (:attr:`Plant.camera_truth`: an effect may change its focal length or mounting),
+and both pass the pixels through every effect's
+:meth:`~pinnvs.effects.base.Effect.corrupt_pixels` (noise, latency, dropouts), so the two
+modes differ only in how the pixels are found:
+
+* :class:`ProjectedCamera`: the pinhole projection of the marker's true corners; the marker is
+  visible when it is in front of the camera and all four corners lie inside the image.
+* :class:`RenderedCamera`: an offscreen MuJoCo frame (EGL) -> ``cv2.aruco.ArucoDetector`` with
+  sub-pixel corner refinement -> the corners of our marker id (visible when detected).
+  OpenCV's pixel centres are integers, so the principal point sits at
+  ``((width - 1) / 2, (height - 1) / 2)``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..effects.base import Effect
+from ..params import CameraParams
+from .plant import Plant
+
+__all__ = ["CameraFrame", "ProjectedCamera", "RenderedCamera", "make_camera",
+           "project_points_px", "CAMERA_MODES"]
+
+
+@dataclass
+class CameraFrame:
+    """One camera sample.
+
+    Attributes:
+        t: time the image was taken [s].
+        uv_px: corners (4, 2) [px] relative to the principal point; NaN when not visible.
+        visible: True when all four corners were found.
+        image: the RGB frame (rendered mode only, when ``keep_image``), else None.
+    """
+
+    t: float
+    uv_px: np.ndarray
+    visible: bool
+    image: np.ndarray | None = None
+
+
+def project_points_px(p_world: np.ndarray, R_world_cam: np.ndarray, p_world_cam: np.ndarray,
+                      f_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pinhole projection of world points (N, 3) [m] -> pixels (N, 2) [px] and depths Z_c (N,) [m].
+
+    ``X_c = R_world_cam^T (P - p_world_cam)``, ``u = f X_c / Z_c``, ``v = f Y_c / Z_c`` (the
+    relation behind Eq. 5's interaction matrix).
+    """
+    P_c = (np.asarray(p_world, dtype=float) - p_world_cam) @ R_world_cam
+    Z = P_c[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = f_px * P_c[:, :2] / Z[:, None]
+    return uv, Z
+    # (ProjectedCamera.true_pixels inlines this for speed; tests check they agree)
+
+
+def _pixel_effects(plant: Plant) -> list[Effect]:
+    return [e for e in plant.effects
+            if getattr(type(e), "corrupt_pixels") is not Effect.corrupt_pixels]
+
+
+class _Camera:
+    mode = "camera"
+
+    def __init__(self, plant: Plant):
+        self.plant = plant
+        cam: CameraParams = plant.params.camera
+        self.width_px, self.height_px = cam.width_px, cam.height_px
+        self._pixel_fx = _pixel_effects(plant)
+
+    def _finish(self, t: float, uv: np.ndarray | None, image=None) -> CameraFrame:
+        if uv is not None:
+            for e in self._pixel_fx:
+                uv = e.corrupt_pixels(uv, t, self.plant.rng)
+                if uv is None:
+                    break
+        if uv is None or not np.all(np.isfinite(uv)):
+            return CameraFrame(t, np.full((4, 2), np.nan), False, image)
+        return CameraFrame(t, np.asarray(uv, dtype=float).reshape(4, 2), True, image)
+
+    def observe(self) -> CameraFrame:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+
+class ProjectedCamera(_Camera):
+    """Pinhole projection of the marker's true corners (fast: for sweeps)."""
+
+    mode = "projected"
+
+    def true_pixels(self) -> tuple[np.ndarray, np.ndarray]:
+        """Uncorrupted corner pixels (4, 2) [px] and depths (4,) [m] with the true camera."""
+        p = self.plant
+        R_wc, p_wc = p.camera_pose_world()
+        P_c = (p.marker_corners_world() - p_wc) @ R_wc
+        Z = P_c[:, 2]
+        if Z.min() <= 0.0:
+            return np.full((4, 2), np.nan), Z
+        return p.camera_truth.f_px * P_c[:, :2] / Z[:, None], Z
+
+    def observe(self) -> CameraFrame:
+        uv, Z = self.true_pixels()
+        inside = (Z.min() > 0.0 and np.abs(uv[:, 0]).max() < 0.5 * self.width_px
+                  and np.abs(uv[:, 1]).max() < 0.5 * self.height_px)
+        return self._finish(self.plant.t, uv if inside else None)
+
+
+class RenderedCamera(_Camera):
+    """Offscreen MuJoCo rendering + ``cv2.aruco.ArucoDetector`` (sub-pixel corners).
+
+    Args:
+        plant: the plant to look at.
+        keep_image: keep each frame's RGB image in :attr:`CameraFrame.image`.
+    """
+
+    mode = "rendered"
+
+    def __init__(self, plant: Plant, keep_image: bool = False):
+        super().__init__(plant)
+        import cv2
+
+        self._cv2 = cv2
+        cam = plant.params.camera
+        dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, cam.aruco_dictionary))
+        prm = cv2.aruco.DetectorParameters()
+        prm.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        prm.cornerRefinementWinSize = 3
+        prm.cornerRefinementMaxIterations = 50
+        prm.cornerRefinementMinAccuracy = 0.01
+        self.detector = cv2.aruco.ArucoDetector(dictionary, prm)
+        self.marker_id = int(cam.marker_id)
+        self.keep_image = keep_image
+        self._c = np.array([(self.width_px - 1) / 2.0, (self.height_px - 1) / 2.0])
+
+    def detect(self, image_rgb: np.ndarray) -> np.ndarray | None:
+        """Our marker's corners (4, 2) [px, relative to the principal point] in an RGB frame,
+        or None when it is not detected."""
+        gray = self._cv2.cvtColor(image_rgb, self._cv2.COLOR_RGB2GRAY)
+        corners, ids, _ = self.detector.detectMarkers(gray)
+        if ids is None:
+            return None
+        for c, i in zip(corners, np.ravel(ids)):
+            if int(i) == self.marker_id:
+                return np.asarray(c, dtype=float).reshape(4, 2) - self._c
+        return None
+
+    def observe(self) -> CameraFrame:
+        img = self.plant.render()
+        uv = self.detect(img)
+        return self._finish(self.plant.t, uv, img if self.keep_image else None)
+
+    def close(self) -> None:
+        self.plant.close()
+
+
+CAMERA_MODES = {"projected": ProjectedCamera, "rendered": RenderedCamera}
+
+
+def make_camera(mode: str, plant: Plant, **kw) -> _Camera:
+    """``"projected"`` or ``"rendered"`` camera on a plant."""
+    try:
+        return CAMERA_MODES[mode](plant, **kw)
+    except KeyError:
+        raise ValueError(f"unknown camera mode '{mode}'; choose 'projected' or "
+                         f"'rendered'") from None
+
+
+def projected_corners_for_log(log, params=None) -> np.ndarray:
+    """Pinhole projection (nominal camera) of the marker's corners for each row of a simulator
+    log, from the logged vehicle pose and the AGV path in its sidecar: (N, 4, 2) [px].
+
+    Used to check the rendered camera against the projected one over a flight.
+    """
+    from ..frames import quat_to_rotmat
+    from ..params import TABLE_I
+    from .scene import GEOMETRY, marker_corners_marker_m
+    from .trajectories import make_trajectory
+
+    params = params or TABLE_I
+    tr = log.meta["trajectory"]
+    path = make_trajectory(tr["name"], radius_m=tr["radius_m"], speed_mps=tr["speed_mps"])
+    corners_m = marker_corners_marker_m(log.meta["marker_size"])
+    R_bc = np.asarray(log.meta["R_body_cam"], dtype=float)
+    t_bc = np.asarray(log.meta["t_body_cam"], dtype=float)
+    out = np.empty((len(log), 4, 2))
+    for i, (t, p, q) in enumerate(zip(log.t, log.p_world, log.q_wb)):
+        x, y, _, _, yaw = path.state(float(t))
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        R_yaw = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+        P = np.array([x, y, GEOMETRY.agv_top_m]) + corners_m @ R_yaw.T
+        R_wb = quat_to_rotmat(q)
+        out[i] = project_points_px(P, R_wb @ R_bc, p + R_wb @ t_bc, float(log.meta["f"]))[0]
+    return out

@@ -1,0 +1,75 @@
+"""Inner loops, thrust/attitude inversion, loop design (engineer B)."""
+import math
+
+import numpy as np
+
+from pinnvs.control.attitude import AttitudeController, RateController
+from pinnvs.control.design import loop_report
+from pinnvs.control.pid import target_from_marker, thrust_attitude_from_acceleration
+from pinnvs.frames import R_BODY_CAM_NOMINAL, euler_to_quat, quat_to_euler, quat_to_rotmat
+from pinnvs.params import TABLE_I
+from pinnvs.sim.plant import Plant
+
+
+def test_thrust_attitude_inverts_the_translational_dynamics():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a = rng.normal(0, 1.5, 3)
+        psi = rng.uniform(-3, 3)
+        T, q = thrust_attitude_from_acceleration(a, psi, quat_to_rotmat(np.array([1.0, 0, 0, 0])),
+                                                 tilt_max_rad=math.radians(80))
+        R = quat_to_rotmat(q)
+        # with the body already at the desired attitude, u_T R e3 / m - g e3 = a
+        T2, _ = thrust_attitude_from_acceleration(a, psi, R, tilt_max_rad=math.radians(80))
+        acc = T2 * R[:, 2] / TABLE_I.mass_kg - np.array([0, 0, TABLE_I.g_mps2])
+        assert np.allclose(acc, a, atol=1e-9)
+        # the heading: body y axis perpendicular to (cos psi, sin psi, 0)
+        assert abs(R[:, 1] @ [math.cos(psi), math.sin(psi), 0.0]) < 1e-9
+        assert abs(math.remainder(quat_to_euler(q)[2] - psi, 2 * math.pi)) < 0.1
+
+
+def test_target_from_marker_closed_form():
+    # a level camera 3 m above a 0.5 m marker offset by (0.4, -0.2) m in the world
+    f = TABLE_I.camera.f_px
+    R_wb = np.eye(3)
+    corners_w = np.array([[-0.25, 0.25], [0.25, 0.25], [0.25, -0.25], [-0.25, -0.25]]) \
+        + np.array([0.4, -0.2])
+    P_w = np.column_stack([corners_w, np.full(4, -3.0)])
+    P_c = P_w @ (R_wb @ R_BODY_CAM_NOMINAL)
+    uv = f * P_c[:, :2] / P_c[:, 2:3]
+    rel = target_from_marker(uv, f, 0.5, R_wb)
+    assert np.allclose(rel, [0.4, -0.2, -3.0], atol=1e-9)
+
+
+def test_attitude_step_in_the_plant():
+    p = Plant()
+    c = AttitudeController()
+    q_des = euler_to_quat(0.15, -0.1, 0.4)
+    err = []
+    for k in range(375):   # 1.5 s at 250 Hz
+        m = p.measure()
+        p.step(TABLE_I.hover_thrust_N, c.moments(m.q_wb, m.w_body, q_des), 0.004)
+        err.append(np.abs(quat_to_euler(p.measure().q_wb) - quat_to_euler(q_des)).max())
+    assert err[-1] < 5e-3
+    assert max(err[300:]) < 0.02   # yaw settles in about 1 s (design.py)
+
+
+def test_rate_controller_integral_removes_a_torque_bias():
+    J = np.array(TABLE_I.inertia_kgm2)
+    c = RateController()
+    w = np.zeros(3)
+    bias = np.array([0.02, -0.01, 0.004])   # [N m]
+    for _ in range(2500):   # 10 s, body rates only (no gyroscopic term at w ~ 0)
+        M = c.moments(w, np.zeros(3))
+        w = w + (M + bias) / J * c.dt
+    assert np.allclose(w, 0.0, atol=1e-4)
+
+
+def test_loop_margins():
+    rep = loop_report()
+    for name, r in rep.items():
+        assert r["pm_deg"] > 40, (name, r)
+        assert r["wc_rad_s"] > 0
+    assert rep["rate roll/pitch"]["wc_rad_s"] > 2.5 * rep["attitude roll/pitch"]["wc_rad_s"]
+    assert rep["attitude roll/pitch"]["wc_rad_s"] > 2.5 * rep["position xy"]["wc_rad_s"]
+    assert rep["position xy"]["gm_dB"] > 6

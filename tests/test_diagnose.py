@@ -1,0 +1,110 @@
+"""Diagnosis on logs with hidden effects, on a clean log, on a hand-written CSV log."""
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pinnvs.diagnose import diagnose
+from pinnvs.diagnose.hidden import hidden_flight
+from pinnvs.logs import FlightLog, LogError, load_log
+
+CHANNEL = {"linear_drag": "translational", "wind": "translational",
+           "thrust_scale": "translational", "vertical_force": "translational",
+           "torque_bias": "rotational", "camera_focal": "pixel", "camera_tilt": "pixel"}
+
+
+@pytest.mark.parametrize("name,seed", [("linear_drag", 3), ("wind", 11), ("thrust_scale", 5),
+                                       ("vertical_force", 6), ("torque_bias", 8),
+                                       ("camera_focal", 9), ("camera_tilt", 10)])
+def test_hidden_effect_is_ranked_first_flagged_and_halves_the_error(name, seed):
+    hf = hidden_flight(seed, names=[name])
+    assert hf.log.meta["effects"] == "hidden"
+    d = diagnose(hf.log)
+    top = d.findings[0]
+    assert top.name == name and top.significant, d.table()
+    ch = CHANNEL[name]
+    assert d.error_after[ch] <= 0.5 * d.error_before[ch], d.table()
+
+
+def test_fitted_parameters_match_the_injected_formula():
+    hf = hidden_flight(8, names=["torque_bias"])
+    f = diagnose(hf.log).finding("torque_bias")
+    e = hf.effects[0]
+    assert f.params["com_x_m"] == pytest.approx(e.com_x_m, rel=0.05)
+    assert f.params["com_y_m"] == pytest.approx(e.com_y_m, rel=0.05)
+    hf = hidden_flight(9, names=["camera_focal"])
+    f = diagnose(hf.log).finding("camera_focal")
+    assert f.params["scale"] == pytest.approx(hf.effects[0].scale, abs=0.01)
+
+
+def test_clean_flight_flags_nothing():
+    d = diagnose(hidden_flight(0, names=[]).log)
+    assert not d.significant, d.table()
+
+
+def test_two_effects_at_once_are_both_found():
+    hf = hidden_flight(1, names=["wind", "torque_bias"])
+    d = diagnose(hf.log)
+    assert {"wind", "torque_bias"} <= {f.name for f in d.significant}, d.table()
+
+
+def test_ground_effect_at_4m_cannot_tell():
+    hf = hidden_flight(2, names=["ground_effect"])
+    f = diagnose(hf.log).finding("ground_effect")
+    assert f.status == "cannot tell" and "landing" in f.message
+
+
+def _hand_written_log(tmp_path, k_drag=0.4, rate_hz=100.0, sigma_v=0.003, seed=0):
+    """A rigid body integrated here (not our simulator), with rotor drag, at another rate."""
+    rng = np.random.default_rng(seed)
+    m, g, J = 2.0, 9.81, np.array([0.02, 0.02, 0.04])
+    dt, n, sub = 1.0 / rate_hz, int(30 * rate_hz), 20
+    t = np.arange(n) * dt
+    roll = 0.15 * np.sin(2 * np.pi * 0.23 * t)
+    pitch = 0.12 * np.sin(2 * np.pi * 0.31 * t + 1.0)
+    v = np.zeros(3)
+    rows = []
+    for k in range(n):
+        cr, sr, cp, sp = np.cos(roll[k]), np.sin(roll[k]), np.cos(pitch[k]), np.sin(pitch[k])
+        R = np.array([[cp, sr * sp, cr * sp], [0, cr, -sr], [-sp, sr * cp, cr * cp]])
+        T = m * g / (cr * cp) + 0.5 * np.sin(2 * np.pi * 0.5 * t[k])
+        from pinnvs.frames import rotmat_to_quat
+        q = rotmat_to_quat(R)
+        w = np.array([np.gradient(roll, dt)[k], np.gradient(pitch, dt)[k], 0.0])
+        rows.append([t[k], 0, 0, 5, *(v + rng.normal(0, sigma_v, 3)), *q, *w, T, 0, 0, 0])
+        for _ in range(sub):
+            a = R[:, 2] * T / m - np.array([0, 0, g]) - R @ (np.array([k_drag, k_drag, 0.0])
+                                                           * (R.T @ v)) / m
+            v = v + a * dt / sub
+    cols = ["t", "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz",
+            "thrust", "mx", "my", "mz"]
+    df = pd.DataFrame(rows, columns=cols)
+    path = tmp_path / "hand.csv"
+    df.to_csv(path, index=False)
+    (tmp_path / "hand.json").write_text(json.dumps({"mass": m, "inertia": J.tolist(), "g": g,
+                                                    "dt": dt}))
+    return path
+
+
+def test_hand_written_csv_log_through_the_command_line(tmp_path):
+    from pinnvs.cli import main
+    path = _hand_written_log(tmp_path)
+    out = tmp_path / "out.json"
+    assert main(["diagnose", str(path), "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    first = res["effects"][0]
+    assert first["name"] == "linear_drag" and first["significant"]
+    assert first["params"]["k_xy"] == pytest.approx(0.4, rel=0.1)
+    assert res["error_after"]["translational"] < 0.5 * res["error_before"]["translational"]
+    assert {"translational", "rotational"} <= set(res["error_before"])
+
+
+def test_malformed_log_is_named(tmp_path):
+    path = _hand_written_log(tmp_path)
+    df = pd.read_csv(path).drop(columns=["vz"])
+    df.to_csv(path, index=False)
+    with pytest.raises(LogError, match="'vz'"):
+        load_log(path)
+    from pinnvs.cli import main
+    assert main(["diagnose", str(path)]) == 2

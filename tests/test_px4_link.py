@@ -1,0 +1,266 @@
+"""The PX4 interface end to end: in-process backend, MAVLink over UDP on 127.0.0.1, the
+offboard rules on the wire, malformed input, and PID flights through both backends."""
+from __future__ import annotations
+
+import math
+import socket
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pinnvs.control.base import Command
+from pinnvs.control.pid import ImagePID
+from pinnvs.frames import euler_to_quat, quat_to_euler
+from pinnvs.logs import load_log
+from pinnvs.params import TABLE_I
+from pinnvs.px4.autopilot import MavlinkAutopilot, check_loopback, make_autopilot
+from pinnvs.px4.commander import CommandResult, Px4Timing
+from pinnvs.px4.companion import fly_offboard, send_command
+from pinnvs.px4.conventions import Px4Mode
+from pinnvs.px4.inprocess import InProcessFlight
+from pinnvs.px4.interface import CommandRejected
+from pinnvs.px4.mavlink_backend import MavlinkFlight
+from pinnvs.sim.trajectories import make_trajectory
+
+HOVER = TABLE_I.hover_thrust_N
+LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+def stream_for(fc, seconds: float, **setpoint):
+    """Send a setpoint every 20 ms of vehicle time for ``seconds``; return the last telemetry."""
+    setpoint = setpoint or {"thrust_N": HOVER, "q_wb": LEVEL}
+    tel = fc.telemetry()
+    for _ in range(int(round(seconds / 0.02))):
+        if "w_body" in setpoint:
+            fc.send_rates_target(setpoint["w_body"], setpoint["thrust_N"])
+        else:
+            fc.send_attitude_target(**setpoint)
+        tel = fc.wait(0.02)
+    return tel
+
+
+def wait_until(fc, predicate, limit_s: float, step_s: float = 0.1):
+    """Let vehicle time pass until ``predicate(telemetry)``; return (telemetry, elapsed [s])."""
+    tel = fc.telemetry()
+    t0 = tel.t
+    while not predicate(tel):
+        assert tel.t - t0 < limit_s, f"condition not met within {limit_s} s (t = {tel.t:.2f} s)"
+        tel = fc.wait(step_s)
+    return tel, tel.t - t0
+
+
+# -- loopback only ---------------------------------------------------------------------------
+def test_link_binds_to_loopback_only():
+    with pytest.raises(ValueError, match="127.0.0.1 only"):
+        check_loopback("0.0.0.0")
+    with pytest.raises(ValueError, match="127.0.0.1 only"):
+        MavlinkFlight(14540, host="192.168.1.10")
+    ap = make_autopilot(start_altitude_m=1.0)
+    with pytest.raises(ValueError, match="127.0.0.1 only"):
+        MavlinkAutopilot(ap, host="")
+    server = MavlinkAutopilot(ap, port=0)
+    try:
+        assert server.sock.getsockname()[0] == "127.0.0.1"
+        assert server.sock.type == socket.SOCK_DGRAM
+    finally:
+        server.close()
+        ap.plant.close()
+
+
+# -- in-process backend ----------------------------------------------------------------------
+def test_inprocess_rules_setpoints_and_refusals():
+    with InProcessFlight(start_altitude_m=2.0) as fc:
+        fc.connect()
+        with pytest.raises(CommandRejected, match="TEMPORARILY_REJECTED"):
+            fc.start_offboard()
+        stream_for(fc, 1.1)
+        fc.start_offboard()
+        # body-rate setpoint: 0.5 rad/s about body z (FLU: yaw to the left)
+        tel = stream_for(fc, 1.0, w_body=np.array([0.0, 0.0, 0.5]), thrust_N=HOVER)
+        assert tel.w_body[2] == pytest.approx(0.5, abs=0.03)
+        # attitude setpoint: roll 0.1 rad
+        tel = stream_for(fc, 1.0, thrust_N=HOVER, euler_rad=[0.1, 0.0, 0.5])
+        assert quat_to_euler(tel.q_wb)[0] == pytest.approx(0.1, abs=0.01)
+        with pytest.raises(CommandRejected, match="DENIED"):
+            fc.disarm()                                   # in the air
+        with pytest.raises(ValueError, match="exactly one"):
+            fc.send_attitude_target(HOVER, q_wb=LEVEL, euler_rad=[0, 0, 0])
+        with pytest.raises(ValueError, match=r"thrust_N \[N\] must be >= 0"):
+            fc.send_attitude_target(-1.0, q_wb=LEVEL)
+        with pytest.raises(ValueError, match="body-moment"):
+            send_command(fc, Command(thrust_N=HOVER, moments_body_Nm=np.zeros(3)))
+
+
+def _pid_flight(fc, duration_s=8.0):
+    traj = make_trajectory("lemniscate", radius_m=1.0, speed_mps=0.5)
+    log = fly_offboard(fc, ImagePID(altitude_m=4.0), duration_s, trajectory=traj)
+    return log
+
+
+def _tracking_rms(log, after_s=3.0) -> float:
+    d = log.data
+    t = d["t"].to_numpy() - d["t"].iloc[0]
+    e = np.hypot(d["x"] - d["tx"], d["y"] - d["ty"]).to_numpy()
+    return float(np.sqrt(np.mean(e[t > after_s] ** 2)))
+
+
+def _inprocess_pid_log(seed=0):
+    with InProcessFlight(start_altitude_m=4.0, trajectory="lemniscate", radius_m=1.0,
+                         agv_speed_mps=0.5, seed=seed) as fc:
+        return _pid_flight(fc)
+
+
+def test_inprocess_pid_flight_is_deterministic_and_tracks():
+    a, b = _inprocess_pid_log(), _inprocess_pid_log()
+    pd.testing.assert_frame_equal(a.data, b.data)
+    assert len(a) == 400
+    assert a.data["visible"].mean() >= 0.95
+    assert _tracking_rms(a) <= 0.5
+
+
+# -- MAVLink over UDP ----------------------------------------------------------------------------
+@pytest.fixture
+def hovering_autopilot():
+    timing = Px4Timing(com_of_loss_t=1.0, com_fail_act_t=1.0, com_disarm_land=0.5)
+    fc = MavlinkFlight.spawn(speed=2.0, start_altitude_m=2.0, timing=timing)
+    try:
+        fc.connect(timeout_s=20.0)
+        yield fc
+    finally:
+        fc.close()
+        assert fc.process.returncode is not None
+
+
+@pytest.mark.timeout(120)
+def test_mavlink_offboard_rules_conventions_and_failsafe(hovering_autopilot):
+    fc = hovering_autopilot
+    tel = fc.telemetry()
+    assert tel.armed and tel.mode is Px4Mode.HOLD and not tel.failsafe
+    assert tel.p_world[2] == pytest.approx(2.0, abs=0.05)
+    # offboard refused before the stream (COMMAND_ACK = TEMPORARILY_REJECTED) ...
+    with pytest.raises(CommandRejected) as info:
+        fc.start_offboard()
+    assert info.value.result is CommandResult.TEMPORARILY_REJECTED
+    assert fc.telemetry().mode is Px4Mode.HOLD
+    # ... and accepted once setpoints have streamed at 50 Hz for more than a second
+    stream_for(fc, 1.1)
+    fc.start_offboard()
+    assert fc.telemetry().mode is Px4Mode.OFFBOARD
+    # conventions on the wire: FLU yaw rate +0.5 rad/s, then roll +0.1 rad, come back as such
+    tel = stream_for(fc, 1.0, w_body=np.array([0.0, 0.0, 0.5]), thrust_N=HOVER)
+    assert tel.w_body[2] == pytest.approx(0.5, abs=0.05)
+    tel = stream_for(fc, 1.0, thrust_N=HOVER, q_wb=euler_to_quat(0.1, 0.0, 0.0))
+    roll, pitch, _ = quat_to_euler(tel.q_wb)
+    assert roll == pytest.approx(0.1, abs=0.02) and abs(pitch) < 0.02
+    assert tel.thrust_N == pytest.approx(HOVER, rel=1e-5)       # normalised and back
+    assert abs(tel.moments_body_Nm[0]) < 0.05
+    # stream loss: nothing for COM_OF_LOSS_T = 1 s -> failsafe HOLD, then LAND, then disarm
+    t_last = fc.telemetry().t
+    tel, _ = wait_until(fc, lambda s: s.failsafe, limit_s=3.0, step_s=0.02)
+    assert tel.mode is Px4Mode.HOLD
+    assert 0.95 <= tel.t - t_last <= 1.25      # COM_OF_LOSS_T, to within a tick or two
+    tel, _ = wait_until(fc, lambda s: s.mode is Px4Mode.LAND, limit_s=3.0, step_s=0.02)
+    tel, _ = wait_until(fc, lambda s: not s.armed, limit_s=8.0)
+    assert tel.landed and tel.range_m < 0.2
+    assert any("failsafe" in s for s in fc.statustexts)
+    assert fc.alive()
+
+
+def _frame(fc, msg) -> bytes:
+    return msg.pack(fc.mav)
+
+
+@pytest.mark.timeout(120)
+def test_mavlink_malformed_input_is_ignored(hovering_autopilot):
+    fc = hovering_autopilot
+    good = _frame(fc, fc.mav.set_attitude_target_encode(0, 1, 1, 7, [1.0, 0, 0, 0], 0, 0, 0, 0.46))
+    bad_crc = bytearray(good)
+    bad_crc[-1] ^= 0xFF
+    nan_q = _frame(fc, fc.mav.set_attitude_target_encode(0, 1, 1, 7, [math.nan, 0, 0, 0],
+                                                         0, 0, 0, 0.46))
+    zero_q = _frame(fc, fc.mav.set_attitude_target_encode(0, 1, 1, 7, [0.0, 0, 0, 0],
+                                                          0, 0, 0, 0.46))
+    rng = np.random.default_rng(0)
+    for k in range(60):       # 1.2 s of vehicle time of nothing but junk
+        fc.send_raw(rng.integers(0, 256, size=int(rng.integers(1, 300))).astype(np.uint8)
+                    .tobytes())
+        fc.send_raw(good[: len(good) // 2])                  # truncated frame
+        fc.send_raw(bytes(bad_crc))                          # checksum wrong
+        fc.send_raw(nan_q if k % 2 else zero_q)              # fields out of range
+        fc.send_raw(b"\xfd" + bytes(5))                      # a header and nothing else
+        fc.send_raw(b"")
+        fc.wait(0.02)
+    # none of it was a setpoint, so there is no proof of life: OFFBOARD is refused ...
+    with pytest.raises(CommandRejected):
+        fc.start_offboard()
+    assert any("rejected SET_ATTITUDE_TARGET" in s for s in fc.statustexts)
+    # ... and the autopilot still runs, streams and answers
+    assert fc.alive()
+    tel0 = fc.telemetry()
+    tel = fc.wait(0.5)
+    assert tel.t > tel0.t and tel.mode is Px4Mode.HOLD and tel.armed
+    assert tel.p_world[2] == pytest.approx(2.0, abs=0.1)
+    stream_for(fc, 1.1)
+    fc.start_offboard()
+    assert fc.telemetry().mode is Px4Mode.OFFBOARD
+
+
+def test_autopilot_counts_and_drops_malformed_datagrams():
+    ap = make_autopilot(start_altitude_m=1.0)
+    server = MavlinkAutopilot(ap, port=0)
+    client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        client.bind(("127.0.0.1", 0))
+        from pymavlink.dialects.v20 import common
+        mav = common.MAVLink(None, srcSystem=1, srcComponent=191)
+        good = mav.set_attitude_target_encode(0, 1, 1, 7, [1.0, 0, 0, 0], 0, 0, 0, 0.5).pack(mav)
+        nan_q = mav.set_attitude_target_encode(0, 1, 1, 7, [math.nan] * 4, 0, 0, 0, 0.5).pack(mav)
+        for data in (b"\x00garbage\xff" * 5, good[:20], good[:-1] + bytes([good[-1] ^ 1]),
+                     nan_q):
+            client.sendto(data, ("127.0.0.1", server.port))
+        server.serve(duration_s=0.1)
+        s = server.stats
+        assert s.datagrams == 4 and s.bad_datagrams == 3
+        assert s.rejected_messages == 1 and "SET_ATTITUDE_TARGET" in s.errors[-1]
+        assert ap.commander.setpoint_age(ap.t) == math.inf     # none counted as a setpoint
+        client.sendto(good, ("127.0.0.1", server.port))
+        server.serve(duration_s=0.04)
+        assert server.stats.messages == 2 and ap.commander.setpoint_age(ap.t) < 0.05
+    finally:
+        client.close()
+        server.close()
+        ap.plant.close()
+
+
+@pytest.mark.timeout(180)
+def test_pid_flight_through_mavlink_on_loopback():
+    fc = MavlinkFlight.spawn(speed=1.0, start_altitude_m=4.0, trajectory="lemniscate",
+                             radius_m=1.0, agv_speed_mps=0.5)
+    try:
+        log = _pid_flight(fc)
+        tel = fc.wait(0.1)
+        assert tel.mode is Px4Mode.HOLD and tel.armed and not tel.failsafe
+    finally:
+        fc.close()
+    d = log.data
+    assert len(log) == 400
+    assert d["visible"].mean() >= 0.95
+    assert _tracking_rms(log) <= 0.5
+    assert np.all(np.abs(d["z"] - 4.0) < 0.1)
+    # the autopilot's commands came back over ACTUATOR_CONTROL_TARGET
+    assert d["thrust"].mean() == pytest.approx(HOVER, rel=0.02)
+    assert d[["mx", "my"]].abs().max().max() > 1e-3
+    # the log is a valid log of the project's schema, and the in-process flight of the same
+    # task tracks as well (the two backends fly the same autopilot)
+    ref = _inprocess_pid_log()
+    assert abs(_tracking_rms(log) - _tracking_rms(ref)) < 0.1
+    assert log.meta["backend"] == "MavlinkFlight"
+
+
+def test_offboard_log_round_trip(tmp_path):
+    log = _inprocess_pid_log()
+    path = log.save(tmp_path / "px4.parquet")
+    back = load_log(path)
+    pd.testing.assert_frame_equal(back.data, log.data, check_dtype=False)
+    assert back.meta["f"] == pytest.approx(TABLE_I.camera.f_px)

@@ -1,0 +1,136 @@
+"""The plant, the mixer and the AGV paths (engineer B)."""
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from pinnvs.effects.base import Effect
+from pinnvs.params import TABLE_I
+from pinnvs.sim.mixer import ROTOR_POSITIONS_BODY_M, ROTOR_YAW_SIGN, allocation_matrix, mix, unmix
+from pinnvs.sim.plant import Plant
+from pinnvs.sim.trajectories import TRAJECTORIES, make_trajectory
+
+
+@dataclass
+class ConstantForce(Effect):
+    """Test-local effect: a constant world-frame force [N] and body torque [N m]."""
+
+    name = "test_constant_force"
+    force_world: np.ndarray = field(default_factory=lambda: np.array([0.6, -0.3, 0.0]))
+    torque_body: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def wrench(self, s, rng):
+        return np.asarray(self.force_world, float), np.asarray(self.torque_body, float)
+
+
+@dataclass
+class HalfThrust(Effect):
+    """Test-local actuator effect: every rotor gives half its command."""
+
+    name = "test_half_thrust"
+
+    def actuate(self, cmd, prev, dt, s):
+        return 0.5 * np.asarray(cmd)
+
+
+def test_mixer_geometry_and_round_trip():
+    a = TABLE_I.arm_length_m / np.sqrt(2)
+    assert np.allclose(ROTOR_POSITIONS_BODY_M[0], [a, -a, 0])      # 1 front-right
+    assert np.allclose(ROTOR_POSITIONS_BODY_M[2], [a, a, 0])       # 3 front-left
+    assert list(ROTOR_YAW_SIGN) == [-1, -1, 1, 1]
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        T, M = rng.uniform(5, 25), rng.normal(0, 0.3, 3)
+        T2, M2 = unmix(mix(T, M))
+        assert np.isclose(T2, T) and np.allclose(M2, M)
+    # a positive roll moment (about +x, FLU) needs more thrust on the left rotors (y > 0)
+    f = mix(14.7, [0.2, 0, 0])
+    assert f[1] + f[2] > f[0] + f[3]
+    # the allocation matrix is r x F summed with the yaw reaction
+    A = allocation_matrix()
+    fi = rng.uniform(0, 5, 4)
+    torque = sum(np.cross(r, [0, 0, fk]) for r, fk in zip(ROTOR_POSITIONS_BODY_M, fi))
+    assert np.allclose(A[1:3] @ fi, torque[:2])
+
+
+def test_hover_holds_and_free_fall():
+    p = Plant()
+    p.reset(p_world=(0, 0, 4))
+    for _ in range(250):
+        p.step(TABLE_I.hover_thrust_N, np.zeros(3), 0.004)
+    m = p.measure()
+    assert abs(m.t - 1.0) < 1e-9
+    assert np.allclose(m.p_world, [0, 0, 4], atol=1e-6)
+    p.reset(p_world=(0, 0, 10))
+    p.step(0.0, np.zeros(3), 0.5)
+    assert np.isclose(p.measure().v_world[2], -TABLE_I.g_mps2 * 0.5, rtol=1e-6)
+
+
+def test_wrench_effect_gives_F_over_m():
+    fx = ConstantForce()
+    p = Plant(effects=[fx])
+    p.reset(p_world=(0, 0, 4))
+    T = 0.8
+    for _ in range(int(T / 0.004)):
+        p.step(TABLE_I.hover_thrust_N, np.zeros(3), 0.004)
+    a = p.measure().v_world / T
+    assert np.allclose(a, fx.force_world / TABLE_I.mass_kg, atol=1e-6)
+
+
+def test_torque_effect_gives_angular_acceleration():
+    fx = ConstantForce(force_world=np.zeros(3), torque_body=np.array([0.0, 0.0, 0.003]))
+    p = Plant(effects=[fx])
+    T = 0.2
+    for _ in range(int(T / 0.004)):
+        p.step(TABLE_I.hover_thrust_N, np.zeros(3), 0.004)
+    assert np.isclose(p.measure().w_body[2], 0.003 / TABLE_I.Jz_kgm2 * T, rtol=1e-3)
+
+
+def test_actuate_effect_and_yaw_moment():
+    p = Plant(effects=[HalfThrust()])
+    p.reset(p_world=(0, 0, 10))
+    p.step(TABLE_I.hover_thrust_N, np.zeros(3), 0.2)
+    # half the hover thrust: a = g/2 downwards
+    assert np.isclose(p.measure().v_world[2], -0.5 * TABLE_I.g_mps2 * 0.2, rtol=1e-6)
+    # a yaw moment through the rotors' reaction torque: w_z = M_z / J_z t
+    p = Plant()
+    p.step(TABLE_I.hover_thrust_N, [0, 0, 0.01], 0.1)
+    assert np.isclose(p.measure().w_body[2], 0.01 / TABLE_I.Jz_kgm2 * 0.1, rtol=1e-3)
+
+
+def test_rotor_clipping():
+    p = Plant()
+    p.reset(p_world=(0, 0, 10))
+    p.step(1000.0, np.zeros(3), 0.1)   # asks for far more than 4 x 8 N
+    a = p.measure().v_world[2] / 0.1
+    assert np.isclose(a, 4 * TABLE_I.max_rotor_thrust_N / TABLE_I.mass_kg - TABLE_I.g_mps2,
+                      rtol=1e-6)
+
+
+def test_range_sensor_and_bad_input():
+    p = Plant(agv_trajectory=make_trajectory("circle", radius_m=1.0))
+    p.reset(p_world=(5, 5, 3))
+    # the sensor sits 6 cm under the centre of mass, looking down at the ground
+    assert np.isclose(p.measure().range_m, 3 - 0.06, atol=1e-6)
+    x, y = p.agv_trajectory.position(0)
+    p.reset(p_world=(x, y, 3))
+    assert np.isclose(p.measure().range_m, 3 - 0.06 - 0.30, atol=1e-6)  # AGV top at 0.30 m
+    with pytest.raises(ValueError, match="physics steps"):
+        p.step(10.0, np.zeros(3), 0.0005)
+    with pytest.raises(ValueError, match="non-finite"):
+        p.step(float("nan"), np.zeros(3), 0.004)
+    with pytest.raises(ValueError, match="500"):
+        Plant(physics_hz=100)
+
+
+@pytest.mark.parametrize("name", sorted(TRAJECTORIES))
+def test_paths_have_constant_speed(name):
+    path = make_trajectory(name, radius_m=1.5, speed_mps=0.7)
+    t = np.arange(0.0, 15.0, 0.005)
+    P = path.sample(t)
+    v_fd = np.diff(P, axis=0) / 0.005
+    assert np.allclose(np.linalg.norm(v_fd, axis=1), 0.7, atol=2e-3)
+    v = np.array([path.velocity(ti + 0.0025) for ti in t[:-1]])
+    assert np.median(np.linalg.norm(v - v_fd, axis=1)) < 1e-3
+    with pytest.raises(ValueError, match="radius_m"):
+        make_trajectory(name, radius_m=-1)

@@ -1,0 +1,61 @@
+"""Projected against rendered camera (engineer B)."""
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from pinnvs.sim.plant import Plant  # noqa: E402
+from pinnvs.sim.runner import fly  # noqa: E402
+from pinnvs.sim.trajectories import make_trajectory  # noqa: E402
+from pinnvs.sim.vision import (ProjectedCamera, RenderedCamera, project_points_px,  # noqa: E402
+                               projected_corners_for_log)
+
+
+def test_rendered_agrees_with_projected_over_a_flight():
+    log = fly(duration_s=3.0, camera="rendered", seed=1)
+    d = log.data
+    assert d["visible"].mean() >= 0.95
+    uv_r = log.pixels[d["visible"].to_numpy() == 1]
+    uv_p = projected_corners_for_log(log)[d["visible"].to_numpy() == 1]
+    dist = np.linalg.norm(uv_r - uv_p, axis=2)
+    assert np.median(dist) <= 1.0, np.median(dist)
+    assert np.percentile(dist, 95) <= 2.0
+
+
+def test_modes_agree_at_random_poses_and_order_of_corners():
+    p = Plant(agv_trajectory=make_trajectory("circle", radius_m=1.0))
+    proj, rend = ProjectedCamera(p), RenderedCamera(p)
+    rng = np.random.default_rng(3)
+    x0, y0 = p.agv_trajectory.position(0.0)
+    seen = 0
+    try:
+        for _ in range(12):
+            p.reset(p_world=(x0 + rng.normal(0, 0.4), y0 + rng.normal(0, 0.4),
+                             rng.uniform(1.5, 5.0)), yaw_rad=rng.uniform(-np.pi, np.pi))
+            a, b = proj.observe(), rend.observe()
+            if a.visible and b.visible:
+                seen += 1
+                # same corner order (ArUco's), within a pixel
+                assert np.max(np.linalg.norm(a.uv_px - b.uv_px, axis=1)) < 1.0
+    finally:
+        rend.close()
+    assert seen >= 8
+
+
+def test_projection_formula_and_fast_path_agree():
+    p = Plant(agv_trajectory=make_trajectory("lemniscate"))
+    p.reset(p_world=(1.2, 0.1, 3.0), yaw_rad=0.3)
+    uv, Z = ProjectedCamera(p).true_pixels()
+    R, c = p.camera_pose_world()
+    uv2, Z2 = project_points_px(p.marker_corners_world(), R, c, p.camera_truth.f_px)
+    assert np.allclose(uv, uv2) and np.allclose(Z, Z2)
+    # level camera over the marker centre: corners symmetric about the principal point
+    ctr, _, _ = p.agv_state()
+    p.reset(p_world=(ctr[0], ctr[1], 4.0))
+    uv, Z = ProjectedCamera(p).true_pixels()
+    assert np.allclose(uv.mean(axis=0), 0.0, atol=1e-9)
+    assert np.allclose(Z, 4.0 - 0.06 - 0.30)
+    side = np.linalg.norm(uv[0] - uv[1])
+    assert np.isclose(side, p.camera_truth.f_px * 0.5 / (4.0 - 0.36))
