@@ -264,3 +264,24 @@ def test_offboard_log_round_trip(tmp_path):
     back = load_log(path)
     pd.testing.assert_frame_equal(back.data, log.data, check_dtype=False)
     assert back.meta["f"] == pytest.approx(TABLE_I.camera.f_px)
+
+
+def test_companion_camera_matches_the_simulators_projected_camera():
+    from pinnvs.px4.companion import TelemetryCamera
+    from pinnvs.sim.vision import ProjectedCamera
+    traj = make_trajectory("cardioid", radius_m=1.0, speed_mps=0.5)
+    with InProcessFlight(start_altitude_m=3.0, trajectory="cardioid") as fc:
+        fc.connect()
+        stream_for(fc, 1.1)
+        fc.start_offboard()
+        cam_c = TelemetryCamera(traj)
+        cam_s = ProjectedCamera(fc.ap.plant)
+        n_seen = 0
+        for k in range(5):
+            tel = stream_for(fc, 0.3, thrust_N=HOVER, euler_rad=[0.05 * k, -0.04 * k, 0.3])
+            a, b = cam_c.observe(tel), cam_s.observe()
+            assert a.visible == b.visible
+            if a.visible:
+                n_seen += 1
+                np.testing.assert_allclose(a.uv_px, b.uv_px, atol=1e-9)
+        assert n_seen >= 3

@@ -237,17 +237,14 @@ class MavlinkFlight(FlightInterface):
         raise LinkTimeout(f"no COMMAND_ACK for {name} ({command}) after 3 tries")
 
     def _checked(self, name: str, command: int, *params: float) -> None:
+        n0 = self.heartbeats_in
         result = self.command_long(command, *params, name=name)
         if result is not CommandResult.ACCEPTED:
             raise CommandRejected(name, result)
-        self._wait_for_heartbeat_state()
-
-    def _wait_for_heartbeat_state(self, wall_s: float = 0.3) -> None:
-        # the autopilot sends a HEARTBEAT right after a change; give it a moment to land
-        deadline = time.monotonic() + wall_s
-        n0 = self.heartbeats_in
-        while time.monotonic() < deadline and self.heartbeats_in == n0:
-            self._pump(0.02)
+        # the autopilot sends a HEARTBEAT (the new mode / arming state) right after the ACK
+        deadline = time.monotonic() + 0.3
+        while self.heartbeats_in == n0 and time.monotonic() < deadline:
+            self._pump(0.01)
 
     def _set_mode(self, name: str, mode: Px4Mode) -> None:
         main, sub = mode.value
