@@ -60,7 +60,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import interaction_matrix, interaction_rows, pixel_motion
+from .camera import interaction_matrix, interaction_rows, pixel_motion, project
 from .frames import R_BODY_CAM_NOMINAL, euler_to_rotmat
 from .nominal import nominal_accelerations
 from .params import CAMERA, TABLE_I, MultirotorParams
@@ -339,9 +339,7 @@ def pixels_from_pose(p_world, euler, points_world, f_px: float = CAMERA.f_px,
     """
     R_wc = euler_to_rotmat(*euler) @ np.asarray(R_body_cam, dtype=float)
     P_c = (np.asarray(points_world, dtype=float) - np.asarray(p_world, dtype=float)) @ R_wc
-    if np.any(P_c[:, 2] <= 0):
-        raise ValueError("a point is behind the camera (Z_c <= 0)")
-    return (f_px * P_c[:, :2] / P_c[:, 2:3]).reshape(-1)
+    return project(P_c, f_px).reshape(-1)   # raises for a point behind the camera
 
 
 def state_from_pose(p_world, v_world, euler, euler_rates, points_world,

@@ -157,3 +157,49 @@ def simulate_nominal(x0, input_fn, duration_s: float, dt: float = 0.02,
 
 
 __all__.append("simulate_nominal")
+
+
+def rigid_body_accelerations(R_world_body, thrust_N, moments_body_Nm, w_body,
+                             mass_kg: float = TABLE_I.mass_kg,
+                             inertia_kgm2=TABLE_I.inertia_kgm2, g_mps2: float = TABLE_I.g_mps2):
+    """Newton-Euler accelerations of the rigid multirotor in body-rate form (behind Eq. 4).
+
+    ``a_world = R e3 T / m - g e3`` [m/s^2] (world ENU) and
+    ``w_dot_body = J^-1 (M - w x J w)`` [rad/s^2] (body FLU, principal inertia ``J``).
+
+    Relation to Eq. 4: its outer loop is the first line with ``[u_x, u_y, u_z] = T R e3``
+    (:func:`auxiliary_from_thrust`); its inner loop is the second line written for the Euler
+    rates, ``phi_dd = a1 theta_d psi_d + u_phi / J_x`` etc., which is Euler's equation with the
+    body rates ``(p, q, r)`` replaced by ``(phi_d, theta_d, psi_d)``: equal at level attitude
+    (the Euler-rate kinematics ``w = W(phi, theta) eta_d`` has ``W = I`` there), and off by
+    O(angle x rate) terms elsewhere. This body-rate form is exact at any attitude; logs hold
+    body rates, so the diagnosis (:class:`pinnvs.diagnose.models.NominalModel`) uses it.
+
+    Args:
+        R_world_body: ``(..., 3, 3)`` body->world rotation.
+        thrust_N: ``(...)`` collective thrust along body +z [N].
+        moments_body_Nm: ``(..., 3)`` body moments [N m].
+        w_body: ``(..., 3)`` body rates [rad/s].
+        mass_kg, inertia_kgm2 (``[J_x, J_y, J_z]``), g_mps2: the (nominal) vehicle.
+
+    Returns:
+        ``(a_world (..., 3), w_dot_body (..., 3))`` NumPy arrays.
+
+    >>> import numpy as np
+    >>> a, wd = rigid_body_accelerations(np.eye(3), 1.5 * 9.8, np.zeros(3), np.zeros(3))
+    >>> np.allclose(a, 0.0) and np.allclose(wd, 0.0)
+    True
+    """
+    import numpy as np
+
+    R = np.asarray(R_world_body, dtype=float)
+    T = np.asarray(thrust_N, dtype=float)
+    w = np.asarray(w_body, dtype=float)
+    J = np.asarray(inertia_kgm2, dtype=float)
+    a = R[..., :, 2] * (T / mass_kg)[..., None]
+    a[..., 2] -= g_mps2
+    w_dot = (np.asarray(moments_body_Nm, dtype=float) - np.cross(w, w * J)) / J
+    return a, w_dot
+
+
+__all__.append("rigid_body_accelerations")

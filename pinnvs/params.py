@@ -127,7 +127,9 @@ class LoopRates:
     outer_hz: float = 50.0       #: Pixhawk outer (position) loop
     inner_hz: float = 250.0      #: Pixhawk inner (attitude) loop
     nmpc_publish_hz: float = 1000.0  #: NMPC publishing frequency
-    physics_hz: float = 1000.0   #: our MuJoCo physics step (not from the paper; >= 500 Hz)
+    #: our MuJoCo physics step (not from the paper; >= 500 Hz). 500 Hz: a 20 s closed-loop
+    #: lemniscate differs from 1 kHz by < 1 mm (pinnvs.sim.plant, tests/test_sim.py)
+    physics_hz: float = 500.0
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,7 @@ from pinnvs.control.attitude import AttitudeController, RateController
 from pinnvs.control.design import loop_report
 from pinnvs.control.pid import target_from_marker, thrust_attitude_from_acceleration
 from pinnvs.frames import R_BODY_CAM_NOMINAL, euler_to_quat, quat_to_euler, quat_to_rotmat
+from pinnvs.nominal import thrust_from_auxiliary
 from pinnvs.params import TABLE_I
 from pinnvs.sim.plant import Plant
 
@@ -23,9 +24,15 @@ def test_thrust_attitude_inverts_the_translational_dynamics():
         T2, _ = thrust_attitude_from_acceleration(a, psi, R, tilt_max_rad=math.radians(80))
         acc = T2 * R[:, 2] / TABLE_I.mass_kg - np.array([0, 0, TABLE_I.g_mps2])
         assert np.allclose(acc, a, atol=1e-9)
-        # the heading: body y axis perpendicular to (cos psi, sin psi, 0)
-        assert abs(R[:, 1] @ [math.cos(psi), math.sin(psi), 0.0]) < 1e-9
-        assert abs(math.remainder(quat_to_euler(q)[2] - psi, 2 * math.pi)) < 0.1
+        # the heading: the setpoint's Z-Y-X yaw is psi (Eq. 4's Euler angles)
+        assert abs(math.remainder(quat_to_euler(q)[2] - psi, 2 * math.pi)) < 1e-9
+        # the same roll and pitch as Eq. 4's auxiliary-input mapping (pinnvs.nominal)
+        F = TABLE_I.mass_kg * (a + np.array([0, 0, TABLE_I.g_mps2]))
+        uT, phi, theta = thrust_from_auxiliary(*F, psi)
+        assert np.allclose(quat_to_euler(q)[:2], [phi, theta], atol=1e-9)
+        assert np.allclose(q, euler_to_quat(phi, theta, psi), atol=1e-12) or \
+            np.allclose(q, -euler_to_quat(phi, theta, psi), atol=1e-12)
+        assert abs(T2 - uT) < 1e-9
 
 
 def test_target_from_marker_closed_form():

@@ -151,8 +151,9 @@ def test_mavlink_offboard_rules_conventions_and_failsafe(hovering_autopilot):
     tel = stream_for(fc, 1.0, w_body=np.array([0.0, 0.0, 0.5]), thrust_N=HOVER)
     assert tel.w_body[2] == pytest.approx(0.5, abs=0.05)
     tel = stream_for(fc, 1.0, thrust_N=HOVER, q_wb=euler_to_quat(0.1, 0.0, 0.0))
-    roll, pitch, _ = quat_to_euler(tel.q_wb)
+    roll, pitch, yaw = quat_to_euler(tel.q_wb)
     assert roll == pytest.approx(0.1, abs=0.02) and abs(pitch) < 0.02
+    assert abs(yaw) < 0.06                   # back to the commanded heading (east) after the yaw
     assert tel.thrust_N == pytest.approx(HOVER, rel=1e-5)       # normalised and back
     assert abs(tel.moments_body_Nm[0]) < 0.05
     # stream loss: nothing for COM_OF_LOSS_T = 1 s -> failsafe HOLD, then LAND, then disarm
@@ -227,6 +228,31 @@ def test_autopilot_counts_and_drops_malformed_datagrams():
         client.sendto(good, ("127.0.0.1", server.port))
         server.serve(duration_s=0.04)
         assert server.stats.messages == 2 and ap.commander.setpoint_age(ap.t) < 0.05
+        # HEARTBEAT both ways: the companion's is counted, the autopilot's comes back (PX4,
+        # quadrotor, armed, HOLD) along with 50 Hz telemetry
+        client.sendto(mav.heartbeat_encode(common.MAV_TYPE_ONBOARD_CONTROLLER,
+                                           common.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(mav),
+                      ("127.0.0.1", server.port))
+        server.serve(duration_s=0.1)
+        assert server.stats.heartbeats_in == 1
+        client.settimeout(1.0)
+        got = []
+        rx = common.MAVLink(None)
+        rx.robust_parsing = True
+        while True:
+            try:
+                data = client.recv(65535)
+            except socket.timeout:
+                break
+            got += rx.parse_buffer(data) or []
+            if len(got) > 40:
+                break
+        kinds = {m.get_type() for m in got}
+        assert {"HEARTBEAT", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED"} <= kinds
+        hb = next(m for m in got if m.get_type() == "HEARTBEAT")
+        assert hb.autopilot == common.MAV_AUTOPILOT_PX4 and hb.type == common.MAV_TYPE_QUADROTOR
+        assert hb.base_mode & common.MAV_MODE_FLAG_SAFETY_ARMED
+        assert hb.custom_mode == 50593792                          # AUTO_LOITER (HOLD)
     finally:
         client.close()
         server.close()
@@ -285,3 +311,36 @@ def test_companion_camera_matches_the_simulators_projected_camera():
                 n_seen += 1
                 np.testing.assert_allclose(a.uv_px, b.uv_px, atol=1e-9)
         assert n_seen >= 3
+
+
+def test_inprocess_take_off_hold_land_and_auto_disarm():
+    with InProcessFlight(start_altitude_m=0.0) as fc:
+        tel = fc.telemetry()
+        assert tel.landed and not tel.armed and tel.mode is Px4Mode.POSCTL
+        assert tel.p_world[1] == pytest.approx(-3.5)                  # clear of the AGV
+        fc.arm()
+        tel = fc.wait(1.0)
+        assert tel.landed and tel.thrust_N == 0.0                      # armed, idle
+        fc.disarm()                                                    # allowed on the ground
+        fc.arm()
+        stream_for(fc, 1.1)
+        fc.start_offboard()
+        tel = stream_for(fc, 1.5, thrust_N=1.3 * HOVER, q_wb=LEVEL)   # climb
+        assert not tel.landed and tel.v_world[2] > 1.0
+        fc.stop_offboard()
+        tel = fc.wait(6.0)
+        assert tel.mode is Px4Mode.HOLD and abs(tel.v_world[2]) < 0.05
+        z_hold = tel.p_world[2]
+        assert z_hold > 1.5
+        fc.land()
+        tel = fc.wait(1.5)
+        assert tel.mode is Px4Mode.LAND
+        assert tel.v_world[2] == pytest.approx(-0.7, rel=0.1)      # MPC_LAND_SPEED
+        assert np.hypot(*tel.v_world[:2]) < 0.05
+        tel, t_down = wait_until(fc, lambda s: s.landed, limit_s=20.0)
+        t_down += 1.5
+        # LAND descends at MPC_LAND_SPEED = 0.7 m/s
+        assert t_down == pytest.approx((z_hold - 0.175) / 0.7, rel=0.25)
+        tel, t_off = wait_until(fc, lambda s: not s.armed, limit_s=5.0, step_s=0.02)
+        assert t_off == pytest.approx(2.0, abs=0.1)                    # COM_DISARM_LAND
+        assert tel.p_world[2] == pytest.approx(0.175, abs=0.01)

@@ -15,7 +15,7 @@ from pinnvs.px4.conventions import (Px4Mode, attitude_target_from_px4, attitude_
                                     moments_to_normalized, normalized_to_moments,
                                     normalized_to_thrust_N, px4_custom_mode,
                                     rates_target_to_px4, state_from_px4, state_to_px4,
-                                    thrust_N_to_normalized)
+                                    thrust_N_to_normalized, yaw_rate_from_px4, yaw_rate_to_px4)
 from pinnvs.px4.position import attitude_from_thrust_vector
 
 angles = st.tuples(st.floats(-1.4, 1.4), st.floats(-1.4, 1.4), st.floats(-3.1, 3.1))
@@ -104,6 +104,9 @@ def test_state_round_trip_and_vectors_rotate_consistently(eul, vals):
 def test_rates_and_torque_normalisation():
     w_frd, norm = rates_target_to_px4(np.array([0.1, 0.2, 0.3]), 0.0, TABLE_I)
     assert np.allclose(w_frd, [0.1, -0.2, -0.3]) and norm == 0.0
+    assert yaw_rate_to_px4(0.4) == -0.4 and yaw_rate_from_px4(yaw_rate_to_px4(0.4)) == 0.4
+    with pytest.raises(ValueError, match=r"\[rad/s\] must be finite"):
+        yaw_rate_from_px4(float("inf"))
     m_max = max_moments_body_Nm(TABLE_I)
     # +x moment from rotors 2,3 (left side, y = +a) at f_max, 1,4 at 0: exactly the maximum
     a = TABLE_I.arm_length_m / math.sqrt(2)

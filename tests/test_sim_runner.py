@@ -73,10 +73,14 @@ def test_hidden_effects_and_landing():
               effects=[Spy()], record_effects=False)
     assert log.meta["effects"] == "hidden"
     assert log.meta["status"] == "landed"
-    last = log.data.iloc[-1]
-    # on the marker plate: feet 0.16 m under the centre of mass, plate top at 0.30 m
+    d = log.data
+    last = d.iloc[-1]
+    # resting on the marker plate (0.62 m square): feet 0.16 m under the centre of mass,
+    # plate top at 0.30 m; within 0.25 m of the marker centre when the thrust is cut
     assert abs(last["z"] - 0.46) < 0.03
-    assert np.hypot(last["x"] - last["tx"], last["y"] - last["ty"]) < 0.25
+    assert np.hypot(last["x"] - last["tx"], last["y"] - last["ty"]) < 0.31
+    touch = d.iloc[int(np.argmax(d["thrust"].to_numpy() == 0.0))]
+    assert np.hypot(touch["x"] - touch["tx"], touch["y"] - touch["ty"]) < 0.25
     log2 = fly(duration_s=0.5, effects=[Spy()])
     assert log2.meta["effects"] == ["test_spy()"]
 

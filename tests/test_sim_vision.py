@@ -14,7 +14,8 @@ from pinnvs.sim.vision import (ProjectedCamera, RenderedCamera, project_points_p
 
 
 def test_rendered_agrees_with_projected_over_a_flight():
-    log = fly(duration_s=3.0, camera="rendered", seed=1)
+    # frames at the outer rate, so that each logged row's pixels are of that row's time
+    log = fly(duration_s=3.0, camera="rendered", seed=1, camera_hz=50.0)
     d = log.data
     assert d["visible"].mean() >= 0.95
     uv_r = log.pixels[d["visible"].to_numpy() == 1]

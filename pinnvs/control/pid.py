@@ -24,12 +24,14 @@ touch-down (range below ``touchdown_range_m``) it cuts the thrust and reports
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
-from ..frames import R_BODY_CAM_NOMINAL, quat_to_rotmat, rotmat_to_quat
+from ..frames import R_BODY_CAM_NOMINAL
+from ..nominal import thrust_from_auxiliary
 from ..params import TABLE_I, MultirotorParams
 from .base import Command, Controller, Observation
 
@@ -43,12 +45,15 @@ def thrust_attitude_from_acceleration(a_des_world, yaw_des_rad: float, R_world_b
                                       ) -> tuple[float, np.ndarray]:
     """Thrust [N] and attitude setpoint (quaternion, scalar first) for a desired acceleration.
 
-    Inverts ``m a = u_T R e_3 - m g e_3`` (Eq. 4's outer loop with
-    ``[u_x, u_y, u_z] = u_T R e_3``): the force ``F = m (a_des + g e_3)`` sets the desired
-    body z axis ``b_3 = F / |F|`` (tilt limited to ``tilt_max_rad``), the desired heading
-    ``yaw_des_rad`` fixes the rest (``b_2 = b_3 x (cos psi, sin psi, 0)``), and the thrust is
-    ``u_T = F . (R e_3)`` with the *current* body z axis (so that a tilted vehicle does not
-    overshoot vertically). Clipped at zero.
+    Eq. 4's outer loop, ``m a = [u_x, u_y, u_z] - m g e_3``, asks for the auxiliary inputs
+    ``[u_x, u_y, u_z] = m (a_des + g e_3)`` [N] (world frame); the tilt is limited to
+    ``tilt_max_rad`` (the horizontal part is scaled down) and ``u_z >= 0.1 m g``. The
+    auxiliary-input mapping itself is :func:`pinnvs.nominal.thrust_from_auxiliary` (the
+    inverse of ``u_T R(phi_d, theta_d, psi) e_3``): it gives the desired roll and pitch for the
+    held yaw ``yaw_des_rad`` (Z-Y-X Euler angles, so the setpoint's yaw is exactly
+    ``yaw_des_rad``). The thrust sent is the force's projection on the *current* body z
+    axis, ``u_T = [u_x, u_y, u_z] . R e_3`` (so that a vehicle still tilting does not climb or
+    sink), clipped at zero; with the body at the setpoint it equals ``|u|``.
     """
     g, m = params.g_mps2, params.mass_kg
     ax, ay, az = (float(v) for v in a_des_world)
@@ -58,22 +63,13 @@ def thrust_attitude_from_acceleration(a_des_world, yaw_des_rad: float, R_world_b
     tmax = math.tan(tilt_max_rad) * Fz
     if horiz > tmax:
         Fx, Fy = Fx * tmax / horiz, Fy * tmax / horiz
-    n = math.sqrt(Fx * Fx + Fy * Fy + Fz * Fz)
-    b3 = (Fx / n, Fy / n, Fz / n)
-    c = (math.cos(yaw_des_rad), math.sin(yaw_des_rad), 0.0)
-    b2 = _cross(b3, c)
-    n2 = math.sqrt(b2[0] ** 2 + b2[1] ** 2 + b2[2] ** 2)
-    b2 = (b2[0] / n2, b2[1] / n2, b2[2] / n2)
-    b1 = _cross(b2, b3)
-    q_des = rotmat_to_quat(np.array([[b1[0], b2[0], b3[0]], [b1[1], b2[1], b3[1]],
-                                     [b1[2], b2[2], b3[2]]]))
+    _, phi_d, theta_d = thrust_from_auxiliary(Fx, Fy, Fz, float(yaw_des_rad))
+    q_des = np.empty(4)
+    # Z-Y-X Euler -> quaternion (equal to pinnvs.frames.euler_to_quat; 25x faster)
+    mujoco.mju_euler2Quat(q_des, np.array([phi_d, theta_d, float(yaw_des_rad)]), "XYZ")
     R = np.asarray(R_world_body)
     thrust = max(0.0, Fx * float(R[0, 2]) + Fy * float(R[1, 2]) + Fz * float(R[2, 2]))
     return thrust, q_des
-
-
-def _cross(a, b):
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
 def target_from_marker(uv_px: np.ndarray, f_px: float, marker_size_m: float,
@@ -104,6 +100,10 @@ class PositionGains:
         i_max: integral limit [m s].
         alpha, beta: target alpha-beta filter gains [-] (position, velocity).
         coast_s: how long the target estimate keeps its velocity without a frame [s].
+        search_after_s: marker lost for longer than this -> search: hold over the last
+            estimate and climb (a wider view) [s].
+        search_climb_mps: climb rate while searching [m/s].
+        search_climb_max_m: how far above the set altitude the search climbs [m].
     """
 
     kp_xy: float = 1.6
@@ -114,9 +114,16 @@ class PositionGains:
     ki_z: float = 0.8
     a_max_xy: float = 4.0
     i_max: float = 2.0
-    alpha: float = 0.35
-    beta: float = 0.05
+    # a slow target filter (bandwidth ~ sqrt(beta) / dt = 5 rad/s, under the attitude loop's
+    # 6-7 rad/s): with 0.35 / 0.05 an image latency of 40-60 ms plus 50 ms motor lag lets
+    # attitude changes feed back through the image (the marker is lost in 1-3 s, `real`
+    # preset); with these the `real` preset tracks with up to 100 ms latency (chapter 4)
+    alpha: float = 0.15
+    beta: float = 0.01
     coast_s: float = 2.0
+    search_after_s: float = 1.0
+    search_climb_mps: float = 0.3
+    search_climb_max_m: float = 2.0
 
 
 DEFAULT_POSITION_GAINS = PositionGains()
@@ -125,29 +132,51 @@ DEFAULT_POSITION_GAINS = PositionGains()
 class ImagePID(Controller):
     """Track the marked AGV at a set altitude, or land on it (see the module docstring).
 
+    Robustness (the ``real`` preset: motor lag, image latency, wind):
+
+    * each frame is paired with the pose the vehicle had when it was taken (a 0.5 s history
+      of the state estimate, looked up at ``image_t - image_delay_s``): rotating a stale
+      image by the *current* attitude would turn every attitude change into an apparent jump
+      of the target of ``height x angle`` (0.2 m per 3 deg at 4 m);
+    * anti-windup: the horizontal integral stops while the acceleration is saturated or the
+      marker is lost, the vertical one while the thrust is at its floor;
+    * marker lost: the target estimate coasts for ``coast_s`` and then stops; after
+      ``search_after_s`` the vehicle holds over the last estimate and climbs (up to
+      ``search_climb_max_m``) to widen its view; it comes back down once the marker is seen.
+
     Args:
         altitude_m: tracking altitude (world z of the vehicle) [m].
         task: ``"track"`` or ``"land"``.
         gains: :class:`PositionGains`.
         descent_mps: landing descent speed [m/s].
         land_radius_m: horizontal error below which the descent proceeds [m].
+        land_speed_match_mps: horizontal speed difference to the target below which the
+            descent proceeds [m/s] (with ``land_radius_m``; below the height where the marker
+            fills the image the descent goes on blind).
         touchdown_range_m: range reading that counts as touched down [m].
         rate_hz: outer-loop rate [Hz].
+        image_delay_s: the designer's estimate of the camera pipeline's latency [s] (from
+            capture to ``image_t``), as measured on the bench; 0 by default.
     """
 
     name = "pid"
 
     def __init__(self, altitude_m: float = 4.0, task: str = "track",
                  gains: PositionGains = DEFAULT_POSITION_GAINS, descent_mps: float = 0.5,
-                 land_radius_m: float = 0.35, touchdown_range_m: float = 0.14,
-                 rate_hz: float = 50.0):
+                 land_radius_m: float = 0.15, touchdown_range_m: float = 0.14,
+                 rate_hz: float = 50.0, image_delay_s: float = 0.0,
+                 land_speed_match_mps: float = 0.1):
         if task not in ("track", "land"):
             raise ValueError(f"task must be 'track' or 'land', got {task!r}")
+        if not image_delay_s >= 0.0:
+            raise ValueError(f"image_delay_s [s] must be >= 0, got {image_delay_s!r}")
         self.altitude_m, self.task, self.gains = float(altitude_m), task, gains
         self.descent_mps, self.land_radius_m = descent_mps, land_radius_m
         self.touchdown_range_m = touchdown_range_m
+        self.land_speed_match_mps = land_speed_match_mps
         self.rate_hz = float(rate_hz)
         self.dt = 1.0 / self.rate_hz
+        self.image_delay_s = float(image_delay_s)
         self.reset()
 
     def reset(self) -> None:
@@ -160,29 +189,50 @@ class ImagePID(Controller):
         self._yaw: float | None = None
         self._landed = False
         self._image_t = -math.inf
+        self._hist: deque = deque(maxlen=int(0.5 * self.rate_hz) + 2)
+        self._search_dz = 0.0
+        self._lost_s = 0.0
+        self._descending = False
+        self._thrust_floor = False
 
     @property
     def finished(self) -> bool:
         return self._landed
 
-    def _update_target(self, obs: Observation, R_wb: np.ndarray) -> None:
+    @property
+    def searching(self) -> bool:
+        """True while the marker has been lost for longer than ``search_after_s``."""
+        return self._pt is not None and self._lost_s > self.gains.search_after_s
+
+    def _pose_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Position (3,) and rotation (3, 3) estimates at the newest tick not after ``t``."""
+        for th, p, R in reversed(self._hist):
+            if th <= t + 1e-9:
+                return p, R
+        _, p, R = self._hist[0]
+        return p, R
+
+    def _update_target(self, obs: Observation) -> None:
         g = self.gains
         if self._pt is not None:
             self._pt = self._pt + self._vt * self.dt
             if obs.t - self._last_seen > g.coast_s:
-                self._vt *= 0.98
+                self._vt *= 0.9
         fresh = obs.visible and obs.image_t > self._image_t
         if not fresh:
             return
         self._image_t = obs.image_t
         prm = obs.params
-        rel = target_from_marker(obs.uv_px, prm.camera.f_px, prm.camera.marker_size_m, R_wb)
-        meas = obs.p_world[:2] + R_wb[:2] @ obs.t_body_cam_m + rel[:2]
+        p_img, R_img = self._pose_at(obs.image_t - self.image_delay_s)
+        rel = target_from_marker(obs.uv_px, prm.camera.f_px, prm.camera.marker_size_m, R_img)
+        meas = p_img[:2] + R_img[:2] @ obs.t_body_cam_m + rel[:2]
         self._last_seen = obs.t
         if self._pt is None:
             self._pt = meas.copy()
             return
-        r = meas - self._pt
+        # the frame is (obs.t - image_t) old: the filter compares it with its estimate then
+        age = max(0.0, obs.t - obs.image_t + self.image_delay_s)
+        r = meas - (self._pt - self._vt * age)
         self._pt = self._pt + g.alpha * r
         self._vt = self._vt + (g.beta / self.dt) * r
 
@@ -191,6 +241,7 @@ class ImagePID(Controller):
         R_wb = np.empty(9)
         mujoco.mju_quat2Mat(R_wb, np.asarray(obs.q_wb, dtype=float))
         R_wb = R_wb.reshape(3, 3)
+        self._hist.append((obs.t, np.asarray(obs.p_world, dtype=float), R_wb))
         if self._yaw is None:
             self._yaw = math.atan2(R_wb[1, 0], R_wb[0, 0])
             self._z_ref = float(obs.p_world[2]) if self.task == "land" else self.altitude_m
@@ -198,28 +249,49 @@ class ImagePID(Controller):
                             and obs.range_m < self.touchdown_range_m):
             self._landed = True
             return Command(thrust_N=0.0, q_des_wb=obs.q_wb.copy())
-        self._update_target(obs, R_wb)
+        self._update_target(obs)
+        self._lost_s = obs.t - self._last_seen
         p, v = obs.p_world, obs.v_world
         if self._pt is None:   # never seen: hold position
             e_xy, v_t = np.zeros(2), np.zeros(2)
         else:
             e_xy, v_t = self._pt - p[:2], self._vt
-        self._int_xy = np.clip(self._int_xy + e_xy * self.dt, -g.i_max, g.i_max)
+        seen = self._lost_s <= g.coast_s
         a_xy = g.kp_xy * e_xy + g.kd_xy * (v_t - v[:2]) + g.ki_xy * self._int_xy
         n = math.hypot(a_xy[0], a_xy[1])
         if n > g.a_max_xy:
             a_xy *= g.a_max_xy / n
-        # vertical: hold the altitude, or descend once centred (landing)
+        elif seen:   # anti-windup: integrate only while unsaturated and the target is seen
+            self._int_xy = np.clip(self._int_xy + e_xy * self.dt, -g.i_max, g.i_max)
+        # vertical: hold the altitude (climb while searching), or descend once centred
         vz_ref = 0.0
+        if self.searching and self.task == "track":
+            if self._search_dz < g.search_climb_max_m:
+                vz_ref = g.search_climb_mps
+                self._search_dz += vz_ref * self.dt
+        elif self._search_dz > 0.0:   # found again: back down to the set altitude
+            vz_ref = -g.search_climb_mps
+            self._search_dz = max(0.0, self._search_dz + vz_ref * self.dt)
         if self.task == "land":
-            centred = math.hypot(e_xy[0], e_xy[1]) < self.land_radius_m and self._pt is not None
-            if centred:
+            # descend while centred over the marker and moving with it, and blind (the marker
+            # is too close to fit the image) once the descent has come low enough
+            dv = v_t - v[:2]
+            ready = (self._pt is not None and math.hypot(e_xy[0], e_xy[1]) < self.land_radius_m
+                     and math.hypot(dv[0], dv[1]) < self.land_speed_match_mps)
+            if ready or (self._descending and not obs.visible):
+                self._descending = True
                 vz_ref = -self.descent_mps
                 self._z_ref += vz_ref * self.dt
-        e_z = self._z_ref - p[2]
-        self._int_z = min(max(self._int_z + e_z * self.dt, -g.i_max), g.i_max)
+            z_ref = self._z_ref
+        else:
+            z_ref = self._z_ref + self._search_dz
+        e_z = z_ref - p[2]
+        if not self._thrust_floor:
+            self._int_z = min(max(self._int_z + e_z * self.dt, -g.i_max), g.i_max)
         a_z = g.kp_z * e_z + g.kd_z * (vz_ref - v[2]) + g.ki_z * self._int_z
+        self._thrust_floor = a_z < -0.9 * prm.g_mps2
         thrust, q_des = thrust_attitude_from_acceleration(
             np.array([a_xy[0], a_xy[1], a_z]), self._yaw, R_wb, prm)
         return Command(thrust_N=thrust, q_des_wb=q_des,
-                       info={"e_xy": e_xy, "target_xy": None if self._pt is None else self._pt})
+                       info={"e_xy": e_xy, "target_xy": None if self._pt is None else self._pt,
+                             "searching": self.searching})

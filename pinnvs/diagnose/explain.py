@@ -31,9 +31,16 @@ the flight does not excite it, and the report names a flight that would.
 **Outliers.** Intervals where a residual component deviates from its median by more than
 10 times its median absolute deviation and by more than 10 noise floors (touch-down impacts, glitches) are left out of fit and test.
 
-**Held out.** The fit uses the first 70 % of the intervals; the last 30 % (less a gap of one
-smoothing window) are never used to fit, and every "explained share" and error before/after
-is measured there.
+**Held out.** The fit uses the first 70 % of the intervals (less a gap of one smoothing
+window before the split); the last 30 % are never used to fit, and every explained share and
+error before/after is measured there.
+
+**Explained share** (``explained_fraction``). For each effect, on the held-out rows of the
+channels it acts on (translational, rotational, pixel): the residual power with all the other
+selected effects, minus that with this one added too, divided by the residual power of the
+base model there. So each effect's share is its own, whatever else was found: a second effect
+beside a large one is not reduced to ~0 %, and an effect's share is not inflated by residual
+power in channels it cannot touch. Findings are ranked best first by selection, then share.
 """
 from __future__ import annotations
 
@@ -41,12 +48,13 @@ from dataclasses import asdict, dataclass, field
 from typing import Sequence
 
 import numpy as np
+from scipy.signal import savgol_coeffs
 
 from ..effects.base import REGISTRY, Effect
 from ..effects.signals import CHANNEL_UNITS, CHANNELS
 from ..logs import FlightLog
 from .compare import residuals, rms
-from .data import LogData, prepare
+from .data import LogData, prepare, robust_noise_sigma
 from .models import AugmentedModel, FittedEffect, Model, NominalModel
 
 __all__ = ["DEFAULT_LIBRARY", "Finding", "Diagnosis", "diagnose", "design"]
@@ -63,7 +71,9 @@ class Finding:
 
     name: str
     status: str                     #: significant | ambiguous | not significant | cannot tell | unavailable
-    explained_fraction: float       #: share of the held-out residual power it explains
+    #: held-out residual power (in the channels it acts on) that adding this effect to all
+    #: the other selected ones removes, divided by that power before any effect
+    explained_fraction: float
     params: dict[str, float] = field(default_factory=dict)
     std: dict[str, float] = field(default_factory=dict)
     units: dict[str, str] = field(default_factory=dict)
@@ -151,6 +161,7 @@ class _Design:
     tidx: np.ndarray              # interval index of each row
     chan: np.ndarray              # channel name of each row
     touched: dict[str, np.ndarray]  # effect -> bool rows it acts on
+    noise: dict[str, np.ndarray]    # effect -> (rows, terms) white-noise sd of each regressor
 
 
 def design(ld: LogData, base: Model, names: Sequence[str]) -> _Design:
@@ -168,26 +179,34 @@ def design(ld: LogData, base: Model, names: Sequence[str]) -> _Design:
     y = np.concatenate(rows_y)
     tidx = np.concatenate(rows_t)
     chan = np.concatenate(rows_c)
-    X, terms, touched = {}, {}, {}
+    X, terms, touched, noise = {}, {}, {}, {}
+    sg_gain = float(np.sqrt(np.sum(savgol_coeffs(ld.window, 2) ** 2)))
     for name in names:
         regs = REGISTRY[name].regressors(ld.sig)
-        cols = []
+        cols, ncols = [], []
         for term, by_ch in regs.items():
-            col = []
+            col, ncol = [], []
             for ch in chans:
                 x = by_ch.get(ch)
                 if x is None:
                     col.append(np.zeros(n * CHANNELS[ch]))
+                    ncol.append(np.zeros(n * CHANNELS[ch]))
                     continue
-                x = np.nan_to_num(np.asarray(x, dtype=float))
+                x = np.nan_to_num(np.asarray(x, dtype=float)) / ld.floor[ch]
+                # the regressor's own white noise (command jitter, estimator noise), after the
+                # same filter as the residual: what of it is not signal
+                s = np.nan_to_num(robust_noise_sigma(x)) * (sg_gain if ch != "pixel" else 1.0)
                 if ch != "pixel":
                     x = ld.smooth(x)
-                col.append((x / ld.floor[ch]).T.reshape(-1))
+                col.append(x.T.reshape(-1))
+                ncol.append(np.repeat(s, n))
             cols.append(np.concatenate(col))
+            ncols.append(np.concatenate(ncol))
         X[name] = np.column_stack(cols)
+        noise[name] = np.column_stack(ncols)
         terms[name] = list(regs)
         touched[name] = np.any(X[name] != 0, axis=1)
-    return _Design(y=y, X=X, terms=terms, tidx=tidx, chan=chan, touched=touched)
+    return _Design(y=y, X=X, terms=terms, tidx=tidx, chan=chan, touched=touched, noise=noise)
 
 
 def _lstsq(A: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -313,7 +332,6 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
     blocks = [(D.tidx >= a) & (D.tidx < b + (i == 4)) for i, (a, b) in
               enumerate(zip(edges[:-1], edges[1:]))]
     sst_cv = float(np.sum(D.y[train] ** 2)) or 1.0
-    sst_test = float(np.sum(D.y[test] ** 2)) or 1.0
 
     # ---- forward selection over effects ------------------------------------------------
     selected: list[str] = []
@@ -372,18 +390,22 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
     stds = _split_coef(selected, D, std_all) if len(std_all) else {}
 
     # ---- held-out shares -------------------------------------------------------------------
-    def test_sse(sel):
-        return _sse(D, sel, train, test)
+    # explained_fraction of an effect: the drop of the held-out residual power, in the
+    # channels the effect acts on, when it is added to all the other selected effects,
+    # divided by that power before any effect (see the module docstring)
+    def share(nm):
+        others = [o for o in selected if o != nm]
+        chans = [c for c in np.unique(D.chan) if np.any(D.touched[nm] & (D.chan == c))]
+        rows = test & np.isin(D.chan, chans)
+        if not rows.any():
+            return 0.0
+        sst = float(np.sum(D.y[rows] ** 2)) or 1.0
+        drop = _sse(D, others, train, rows) - _sse(D, others + [nm], train, rows)
+        # clipped to [0, 1]: without a competing effect (wind beside linear drag) the others'
+        # fit can extrapolate to more than the base model's residual power
+        return float(np.clip(drop / sst, 0.0, 1.0))
 
-    shares = {}
-    prev = test_sse([])
-    for j, nm in enumerate(selected):
-        s = test_sse(selected[:j + 1])
-        shares[nm] = (prev - s) / sst_test
-        prev = s
-    for nm in names:
-        if nm not in selected:
-            shares[nm] = max(0.0, (prev - test_sse(selected + [nm])) / sst_test)
+    shares = {nm: share(nm) for nm in names}
 
     # ---- excitation of what was not selected -----------------------------------------------
     # what a typical magnitude would add beyond anything the other effects could explain
@@ -396,7 +418,11 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
         if A_oth.shape[1]:
             c = c - A_oth @ _lstsq(A_oth, c)
         touch = D.touched[nm][train]
-        excitation[nm] = float(np.sqrt(np.mean(c[touch] ** 2))) if touch.any() else 0.0
+        # only what stands above the regressor's own noise excites the effect (a smooth path
+        # has command jitter, not thrust-rate content, in its motor-lag regressor)
+        nvar = (D.noise[nm][train] ** 2) @ (typ ** 2)
+        excitation[nm] = float(np.sqrt(max(np.mean(c[touch] ** 2) - np.mean(nvar[touch]),
+                                           0.0))) if touch.any() else 0.0
 
     # ---- the model with the effects added, and the errors -------------------------------
     fitted = [FittedEffect(nm, coefs[nm], stds.get(nm, {})) for nm in selected]
@@ -428,6 +454,7 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
                                 {**cls.coef_units, **cls().units()} if _default_ok(cls)
                                 else dict(cls.coef_units), float(gains.get(nm, 0.0) / sst_cv),
                                 excitation[nm], amb, msg))
+    findings.sort(key=lambda f: -f.explained_fraction)     # best first (stable for ties)
     rest = []
     for nm in names:
         if nm in selected:

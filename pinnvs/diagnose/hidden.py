@@ -102,12 +102,19 @@ class HiddenFlight:
 
 def hidden_flight(seed: int, names: Sequence[str] | None = None, n_effects: int = 1,
                   pool: Sequence[str] | None = None, duration_s: float = 20.0,
-                  noise: dict | None = None, **fly_kwargs) -> HiddenFlight:
+                  noise: dict | None = None, settle_s: float = 2.0,
+                  effects: Sequence[Effect] | None = None, **fly_kwargs
+                  ) -> HiddenFlight:
     """Draw ``n_effects`` effects from ``pool`` (or take ``names``), magnitudes from
     :data:`HIDDEN_RANGES`, all from ``seed``; fly them hidden; add estimator noise.
 
     ``fly_kwargs`` go to :func:`pinnvs.sim.runner.fly` (trajectory, task, speed ...). An empty
-    ``names=[]`` gives a clean flight.
+    ``names=[]`` gives a clean flight; ``effects`` flies these effect objects instead of
+    drawn ones (a user-defined effect, say). The first ``settle_s`` seconds are flown but not logged
+    (the flight is ``duration_s`` long after them): a simulated flight starts in mid-air, at
+    rest, beside the target, and its first second is an attitude transient (moments of
+    +-0.1 N m at ~3 Hz) that no log of a real flight in progress has; there a 40-80 ms motor
+    lag is far outside the first-order regime its regressor assumes.
     """
     from ..sim.runner import fly  # the simulator is heavy: import it only when flying
 
@@ -115,10 +122,15 @@ def hidden_flight(seed: int, names: Sequence[str] | None = None, n_effects: int 
     if names is None:
         pool = list(pool or HIDDEN_RANGES)
         names = list(rng.choice(pool, size=n_effects, replace=False))
-    effects = [draw_effect(n, rng) for n in names]
+    drawn = [draw_effect(n, rng) for n in names]
+    effects = list(effects) if effects is not None else drawn
     flight = {"trajectory": "lemniscate", "radius_m": 1.0, "speed_mps": 0.5,
               "altitude_m": 4.0, **fly_kwargs}
-    log = fly(duration_s=duration_s, effects=effects, seed=seed, record_effects=False,
-              camera="projected", **flight)
+    log = fly(duration_s=duration_s + settle_s, effects=effects, seed=seed,
+              record_effects=False, camera="projected", **flight)
+    if settle_s > 0:
+        df = log.data
+        df = df[df["t"] >= df["t"].iloc[0] + settle_s].reset_index(drop=True)
+        log = FlightLog(df, dict(log.meta))
     log = add_estimator_noise(log, rng, noise)
-    return HiddenFlight(log=log, effects=effects, flight={"duration_s": duration_s, **flight})
+    return HiddenFlight(log=log, effects=effects, flight={"duration_s": duration_s, "settle_s": settle_s, **flight})

@@ -6,8 +6,8 @@ acceleration (body FLU, [rad/s^2]), and optionally to the marker-centre pixel [p
 with that :meth:`Model.predict` plugs into :func:`pinnvs.diagnose.compare` and
 :func:`pinnvs.diagnose.add` -- the learned models of later chapters (PINN, KNODE, GP) too.
 
-Note for the lead: :class:`NominalModel` writes the rigid body of Eq. (4) itself, against
-the logged commands; once ``pinnvs.nominal`` exists it should call that module instead.
+:class:`NominalModel`'s rigid body is :func:`pinnvs.nominal.rigid_body_accelerations` (the
+body-rate form of Eq. 4), with the nominal mass, inertia and g of the log's sidecar.
 """
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ import numpy as np
 
 from ..effects.base import REGISTRY, Effect
 from ..effects.signals import Signals
+from ..nominal import rigid_body_accelerations
 
 __all__ = ["Model", "NominalModel", "AugmentedModel", "FittedEffect", "nominal_pixel"]
 
@@ -34,14 +35,11 @@ class Model(Protocol):
 
 
 def rigid_body_accel(sig: Signals) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (4), the nominal multirotor: ``a = R e3 T / m - g e3`` [m/s^2] (world) and
-    ``alpha = J^-1 (M - w x J w)`` [rad/s^2] (body), from the nominal ``m``, ``J``, ``g``."""
-    a = sig.thrust_dir_world * (sig.thrust_N / sig.mass_kg)[:, None]
-    a[:, 2] -= sig.g
-    J = np.asarray(sig.inertia_kgm2)
-    Jw = sig.w_body * J
-    alpha = (sig.moments_body - np.cross(sig.w_body, Jw)) / J
-    return a, alpha
+    """The nominal rigid body on a log's intervals: ``a_world`` [m/s^2], ``alpha_body``
+    [rad/s^2] by :func:`pinnvs.nominal.rigid_body_accelerations` (Eq. 4, body-rate form)."""
+    return rigid_body_accelerations(sig.R_wb, sig.thrust_N, sig.moments_body, sig.w_body,
+                                    mass_kg=sig.mass_kg, inertia_kgm2=sig.inertia_kgm2,
+                                    g_mps2=sig.g)
 
 
 def nominal_pixel(sig: Signals) -> np.ndarray | None:

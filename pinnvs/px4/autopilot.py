@@ -41,7 +41,8 @@ from .commander import CommandResult, Commander, Px4Timing
 from .conventions import (TYPE_MASK_ATTITUDE_IGNORE, TYPE_MASK_BODY_RATES_IGNORE,
                           TYPE_MASK_THROTTLE_IGNORE, TYPE_MASK_YAW_RATE_IGNORE, Px4Mode,
                           attitude_target_from_px4, decode_custom_mode, moments_to_normalized,
-                          px4_custom_mode, rates_target_from_px4, state_to_px4)
+                          px4_custom_mode, rates_target_from_px4, state_to_px4,
+                          yaw_rate_from_px4)
 from .interface import Telemetry
 from .position import PositionHold
 
@@ -295,8 +296,9 @@ class MavlinkAutopilot:
         self.mav = mav.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
         self.system_id = system_id
+        host = check_loopback(host)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((check_loopback(host), int(port)))
+        self.sock.bind((host, int(port)))
         self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
         self.peer: tuple[str, int] | None = None
@@ -341,7 +343,7 @@ class MavlinkAutopilot:
                     self._heartbeat()       # answer a new companion at once
                 try:
                     self._handle(msg)
-                except (ValueError, TypeError) as exc:
+                except (ValueError, TypeError, OverflowError) as exc:
                     self.stats.rejected_messages += 1
                     self.stats.errors.append(f"{msg.get_type()}: {exc}")
                     self._statustext(f"rejected {msg.get_type()}: {exc}", severity=4)
@@ -350,7 +352,7 @@ class MavlinkAutopilot:
         return getattr(msg, "target_system", 0) in (0, self.system_id)
 
     def _handle(self, msg) -> None:
-        m, ap = self._m, self.ap
+        ap = self.ap
         kind = msg.get_type()
         if kind == "HEARTBEAT":
             self.stats.heartbeats_in += 1
@@ -362,7 +364,12 @@ class MavlinkAutopilot:
         elif kind == "COMMAND_LONG":
             if not self._addressed_to_us(msg):
                 return
-            result = self._handle_command(msg)
+            try:
+                result = self._handle_command(msg)
+            except (ValueError, TypeError, OverflowError) as exc:   # e.g. NaN parameters
+                self.stats.rejected_messages += 1
+                self.stats.errors.append(f"COMMAND_LONG: {exc}")
+                result = CommandResult.DENIED
             self._send(self.mav.command_ack_encode(msg.command, int(result), 0, 0,
                                                    msg.get_srcSystem(), msg.get_srcComponent()))
             self._state_changed()
@@ -383,9 +390,7 @@ class MavlinkAutopilot:
                 thrust_N = prev.thrust_N if prev is not None else 0.0
             yaw_rate = None
             if not mask & TYPE_MASK_YAW_RATE_IGNORE:
-                yaw_rate = -float(msg.body_yaw_rate)          # FRD -> FLU
-                if not math.isfinite(yaw_rate):
-                    raise ValueError("body_yaw_rate [rad/s] is not finite")
+                yaw_rate = yaw_rate_from_px4(msg.body_yaw_rate)
             ap.set_setpoint(AttitudeSetpoint(q_wb, thrust_N, yaw_rate))
         elif (mask & TYPE_MASK_BODY_RATES_IGNORE) != TYPE_MASK_BODY_RATES_IGNORE:
             w_frd = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate])
@@ -484,15 +489,25 @@ class MavlinkAutopilot:
     def stop(self) -> None:
         self._stop = True
 
-    def serve(self, duration_s: float | None = None) -> None:
-        """Run until :meth:`stop`, or for ``duration_s`` of simulated time."""
+    def serve(self, duration_s: float | None = None, idle_exit_s: float | None = None) -> None:
+        """Run until :meth:`stop`, for ``duration_s`` of simulated time, or until no MAVLink
+        message has come for ``idle_exit_s`` wall seconds (so that a spawned autopilot whose
+        companion died does not run on forever)."""
         ap = self.ap
         t_start = ap.t
         wall0 = time.monotonic()
         dt = ap.dt_inner
+        n_msgs, last_rx = self.stats.messages, wall0
         while not self._stop:
             if duration_s is not None and ap.t - t_start >= duration_s - 1e-9:
                 break
+            if idle_exit_s is not None:
+                now = time.monotonic()
+                if self.stats.messages != n_msgs:
+                    n_msgs, last_rx = self.stats.messages, now
+                elif now - last_rx > idle_exit_s:
+                    self.stats.errors.append(f"no message for {idle_exit_s:g} s: exiting")
+                    break
             target = t_start + (time.monotonic() - wall0) * self.speed
             n = 0
             while ap.t + 0.5 * dt <= target and n < 250:
@@ -520,6 +535,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--start-altitude", type=float, default=0.0,
                    help="0: start on the ground, disarmed (default); H > 0: start hovering "
                         "at H m, armed, in HOLD")
+    p.add_argument("--start-xy", type=float, nargs=2, default=None, metavar=("X", "Y"),
+                   help="start position [m] (default: above the AGV's start in the air; "
+                        "2R + 1.5 m south of the origin, clear of the AGV, on the ground)")
     p.add_argument("--trajectory", choices=("none", "circle", "cardioid", "lemniscate"),
                    default="none", help="the AGV's path (default: parked at the origin)")
     p.add_argument("--radius", type=float, default=1.0, help="AGV path radius [m]")
@@ -535,6 +553,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="COM_DISARM_LAND [s]: on the ground before auto-disarm (PX4: 2)")
     p.add_argument("--duration", type=float, default=None,
                    help="stop after this much simulated time [s] (default: run until killed)")
+    p.add_argument("--idle-exit", type=float, default=None,
+                   help="exit when no MAVLink message has come for this many wall seconds "
+                        "(default: never)")
 
 
 def _effects_from_args(specs, seed: int):
@@ -544,12 +565,20 @@ def _effects_from_args(specs, seed: int):
 
 def make_autopilot(start_altitude_m: float = 0.0, trajectory: str = "none", radius_m: float = 1.0,
                    agv_speed_mps: float = 0.5, effects=(), seed: int = 0,
-                   timing: Px4Timing = Px4Timing(), params: MultirotorParams = TABLE_I
-                   ) -> Autopilot:
+                   timing: Px4Timing = Px4Timing(), params: MultirotorParams = TABLE_I,
+                   start_xy_m=None) -> Autopilot:
     """Plant + autopilot, in the starting state asked for (ground or hovering).
 
-    ``effects``: :class:`~pinnvs.effects.base.Effect` objects, ``"name:k=v,..."`` specs or
-    preset names (``"gazebo"``, ``"real"``), as for ``python -m pinnvs simulate``.
+    Args:
+        start_altitude_m: 0: on the ground, disarmed, in POSCTL; H > 0: hovering at z = H m,
+            armed, in HOLD (:meth:`Autopilot.reset_in_air`).
+        trajectory, radius_m, agv_speed_mps: the AGV's path (``"none"``: parked at the origin).
+        effects: :class:`~pinnvs.effects.base.Effect` objects, ``"name:k=v,..."`` specs or
+            preset names (``"gazebo"``, ``"real"``), as for ``python -m pinnvs simulate``.
+        start_xy_m: where to start (x, y) [m]. Default: in the air, above the AGV's start (as
+            :func:`pinnvs.sim.runner.fly` starts); on the ground, ``2 R + 1.5`` m south of the
+            origin, clear of every path (all lie within ``2 R`` of the origin) and of the
+            parked AGV.
     """
     from ..sim.plant import Plant
     traj = None
@@ -559,10 +588,14 @@ def make_autopilot(start_altitude_m: float = 0.0, trajectory: str = "none", radi
     plant = Plant(params=params, effects=_effects_from_args(effects, seed), seed=seed,
                   agv_trajectory=traj)
     ap = Autopilot(plant, params=params, timing=timing)
+    agv0 = np.zeros(2) if traj is None else np.asarray(traj.position(0.0), dtype=float)
     if start_altitude_m > 0:
-        ap.reset_in_air(p_world=(0.0, 0.0, float(start_altitude_m)))
+        xy = agv0 if start_xy_m is None else np.asarray(start_xy_m, dtype=float)
+        ap.reset_in_air(p_world=(xy[0], xy[1], float(start_altitude_m)))
     else:
-        ap.reset_on_ground()
+        xy = (np.array([0.0, -(2.0 * radius_m + 1.5)]) if start_xy_m is None
+              else np.asarray(start_xy_m, dtype=float))
+        ap.reset_on_ground(xy_world=xy)
     return ap
 
 
@@ -571,12 +604,12 @@ def run(args: argparse.Namespace) -> int:
     timing = Px4Timing(com_of_loss_t=args.com_of_loss_t, com_fail_act_t=args.com_fail_act_t,
                        com_disarm_land=args.com_disarm_land)
     ap = make_autopilot(args.start_altitude, args.trajectory, args.radius, args.agv_speed,
-                        args.effects, args.seed, timing)
+                        args.effects, args.seed, timing, start_xy_m=args.start_xy)
     server = MavlinkAutopilot(ap, port=args.port, speed=args.speed)
     print(f"pinnvs-autopilot listening on {LOOPBACK}:{server.port}", flush=True)
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     try:
-        server.serve(args.duration)
+        server.serve(args.duration, idle_exit_s=args.idle_exit)
     except KeyboardInterrupt:
         pass
     finally:

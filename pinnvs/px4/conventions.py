@@ -41,7 +41,8 @@ from ..params import MultirotorParams
 __all__ = ["Px4Mode", "px4_custom_mode", "decode_custom_mode", "thrust_N_to_normalized",
            "normalized_to_thrust_N", "max_moments_body_Nm", "moments_to_normalized",
            "normalized_to_moments", "attitude_target_to_px4", "attitude_target_from_px4",
-           "rates_target_to_px4", "rates_target_from_px4", "state_to_px4", "state_from_px4",
+           "rates_target_to_px4", "rates_target_from_px4", "yaw_rate_to_px4",
+           "yaw_rate_from_px4", "state_to_px4", "state_from_px4",
            "TYPE_MASK_ATTITUDE_THRUST", "TYPE_MASK_RATES_THRUST", "TYPE_MASK_BODY_RATES_IGNORE",
            "TYPE_MASK_ATTITUDE_IGNORE", "TYPE_MASK_THROTTLE_IGNORE", "TYPE_MASK_YAW_RATE_IGNORE"]
 
@@ -182,6 +183,18 @@ def rates_target_from_px4(w_frd, thrust_norm: float, params: MultirotorParams
     """Inverse of :func:`rates_target_to_px4`."""
     w = _finite("SET_ATTITUDE_TARGET body rates", w_frd, "rad/s")
     return frd_to_flu(w), normalized_to_thrust_N(thrust_norm, params)
+
+
+def yaw_rate_to_px4(yaw_rate_flu: float) -> float:
+    """Yaw-rate feed-forward about body z, FLU (up) [rad/s] -> FRD (down) [rad/s]."""
+    r = float(_finite("yaw_rate", yaw_rate_flu, "rad/s"))
+    return float(flu_to_frd(np.array([0.0, 0.0, r]))[2])
+
+
+def yaw_rate_from_px4(yaw_rate_frd: float) -> float:
+    """Inverse of :func:`yaw_rate_to_px4`."""
+    r = float(_finite("body_yaw_rate", yaw_rate_frd, "rad/s"))
+    return float(frd_to_flu(np.array([0.0, 0.0, r]))[2])
 
 
 # -- telemetry -------------------------------------------------------------------------------

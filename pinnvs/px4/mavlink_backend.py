@@ -19,7 +19,9 @@ import select
 import socket
 import subprocess
 import sys
+import tempfile
 import time
+import weakref
 
 import numpy as np
 
@@ -29,12 +31,21 @@ from .commander import CommandResult, Px4Timing
 from .conventions import (TYPE_MASK_ATTITUDE_THRUST, TYPE_MASK_RATES_THRUST,
                           TYPE_MASK_YAW_RATE_IGNORE, Px4Mode, attitude_target_to_px4,
                           decode_custom_mode, normalized_to_moments, normalized_to_thrust_N,
-                          px4_custom_mode, rates_target_to_px4, state_from_px4)
+                          px4_custom_mode, rates_target_to_px4, state_from_px4,
+                          yaw_rate_to_px4)
 from .interface import CommandRejected, FlightInterface, LinkTimeout, Telemetry
 
 __all__ = ["MavlinkFlight"]
 
 _MAV_COMP_ID_ONBOARD_COMPUTER = 191
+
+
+def _kill(proc: subprocess.Popen, err_file=None) -> None:
+    if proc.poll() is None:
+        proc.kill()
+        proc.communicate(timeout=5)
+    if err_file is not None:
+        err_file.close()
 
 
 class MavlinkFlight(FlightInterface):
@@ -78,26 +89,38 @@ class MavlinkFlight(FlightInterface):
         self._mode: Px4Mode | None = None
         self._failsafe = False
         self._closed = False
+        self.stderr_file = None
 
     # -- spawning the far end --------------------------------------------------------------
     @classmethod
     def spawn(cls, speed: float = 1.0, start_altitude_m: float = 0.0, trajectory: str = "none",
               radius_m: float = 1.0, agv_speed_mps: float = 0.5, effects=(), seed: int = 0,
               timing: Px4Timing = Px4Timing(), params: MultirotorParams = TABLE_I,
-              startup_timeout_s: float = 60.0) -> "MavlinkFlight":
-        """Start ``python -m pinnvs.px4.autopilot`` on a free port and connect to it."""
+              start_xy_m=None, startup_timeout_s: float = 60.0,
+              idle_exit_s: float = 30.0) -> "MavlinkFlight":
+        """Start ``python -m pinnvs.px4.autopilot`` on a free port (arguments as for
+        :func:`pinnvs.px4.autopilot.make_autopilot`) and return the link to it.
+
+        The process is killed by :meth:`close`, when this object is garbage-collected, and by
+        itself after ``idle_exit_s`` wall seconds without a message from us.
+        """
         cmd = [sys.executable, "-m", "pinnvs.px4.autopilot", "--port", "0", "--speed", str(speed),
                "--start-altitude", str(start_altitude_m), "--trajectory", trajectory,
                "--radius", str(radius_m), "--agv-speed", str(agv_speed_mps), "--seed", str(seed),
                "--com-of-loss-t", str(timing.com_of_loss_t),
                "--com-fail-act-t", str(timing.com_fail_act_t),
-               "--com-disarm-land", str(timing.com_disarm_land)]
+               "--com-disarm-land", str(timing.com_disarm_land),
+               "--idle-exit", str(idle_exit_s)]
+        if start_xy_m is not None:
+            cmd += ["--start-xy", *(repr(float(v)) for v in start_xy_m)]
         if effects:
             if not all(isinstance(e, str) for e in effects):
                 raise TypeError("spawn() takes effects as 'name:k=v,...' specs or preset names "
                                 "(strings): they go on the autopilot's command line")
             cmd += ["--effects", *effects]
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # stderr to a file, not a pipe: a pipe nobody reads would block a chatty autopilot
+        err_file = tempfile.TemporaryFile(mode="w+")
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err_file, text=True)
         deadline = time.monotonic() + startup_timeout_s
         line = ""
         while time.monotonic() < deadline:
@@ -109,11 +132,17 @@ class MavlinkFlight(FlightInterface):
                 break
         if "listening on" not in line:
             proc.kill()
-            _, err = proc.communicate(timeout=5)
+            proc.communicate(timeout=5)
+            err_file.seek(0)
+            err = err_file.read()
+            err_file.close()
             raise LinkTimeout(f"the autopilot did not start within {startup_timeout_s:g} s "
                               f"(got {line!r}); its stderr:\n{err[-2000:]}")
         port = int(line.rsplit(":", 1)[1])
-        return cls(port, params=params, speed=speed, process=proc)
+        flight = cls(port, params=params, speed=speed, process=proc)
+        flight.stderr_file = err_file
+        weakref.finalize(flight, _kill, proc, err_file)
+        return flight
 
     # -- the wire --------------------------------------------------------------------------
     def _send(self, msg) -> None:
@@ -214,6 +243,8 @@ class MavlinkFlight(FlightInterface):
             except subprocess.TimeoutExpired:
                 self.process.kill()
                 self.process.communicate(timeout=5)
+        if self.stderr_file is not None:
+            self.stderr_file.close()
 
     def alive(self) -> bool:
         """The autopilot process (if owned) is still running."""
@@ -281,7 +312,7 @@ class MavlinkFlight(FlightInterface):
             if not math.isfinite(yaw_rate_rad_s):
                 raise ValueError(f"yaw_rate_rad_s [rad/s] must be finite, got {yaw_rate_rad_s!r}")
             mask &= ~TYPE_MASK_YAW_RATE_IGNORE
-            yaw_rate_frd = -float(yaw_rate_rad_s)                 # FLU z up -> FRD z down
+            yaw_rate_frd = yaw_rate_to_px4(yaw_rate_rad_s)
         self._send(self.mav.set_attitude_target_encode(
             self._time_boot_ms(), *self.target, mask, [float(v) for v in q_ned],
             0.0, 0.0, yaw_rate_frd, float(thrust_norm)))

@@ -1,23 +1,33 @@
 """The MuJoCo plant: rigid-body physics of the quadrotor, the AGV, and the effect hooks (READY).
 
-:class:`Plant` is the only place where the simulator's truth lives. Per physics step
-(``physics_hz``, 1 kHz by default) it runs, for a held command ``(thrust_N, moments_body_Nm)``:
+:class:`Plant` is the only place where the simulator's truth lives. A command
+``(thrust_N, moments_body_Nm)`` is held for a whole number of physics steps (``physics_hz``,
+500 Hz by default, :data:`pinnvs.params.LOOP_RATES`); the hold is cut into *effect holds* of
+``effect_hold_s`` (the 250 Hz inner-loop period, 4 ms). For each effect hold:
 
 1. ``mix`` (:mod:`pinnvs.sim.mixer`) -> commanded rotor thrusts (4,) [N];
-2. each effect's :meth:`~pinnvs.effects.base.Effect.actuate` in order (motor lag, thrust
-   scale, asymmetry ...), given the previous step's produced thrusts;
-3. clip each rotor to ``[0, max_rotor_thrust_N]`` -> MuJoCo's four rotor actuators (thrust
-   along the hub's +z and reaction torque ``+/- k_m f``);
-4. the sum of each effect's :meth:`~pinnvs.effects.base.Effect.wrench` (force in the world
-   frame at the centre of mass, torque in the body frame) -> ``data.xfrc_applied``;
-5. ``mj_step``.
+2. the sum of each effect's :meth:`~pinnvs.effects.base.Effect.wrench` (force in the world
+   frame at the centre of mass, torque in the body frame) on the truth at the start of the
+   hold -> ``data.xfrc_applied``, held (zero-order hold) for the effect hold;
+3. every physics step of the hold: each effect's :meth:`~pinnvs.effects.base.Effect.actuate`
+   in order (motor lag, thrust scale, asymmetry ...), each given *its own* previous output
+   (an effect's state, e.g. the lagged thrust), so actuator dynamics stay exactly
+   discretised at the physics step; then each rotor clipped to ``[0, max_rotor_thrust_N]``
+   -> MuJoCo's four rotor actuators (thrust along the hub's +z and reaction torque
+   ``+/- k_m f``) and ``mj_step``.
 
-When no effect overrides ``actuate`` or ``wrench`` the command is constant over the hold, and
-the plant hands MuJoCo all the steps at once (``mj_step(..., nstep=n)``): same physics, no
-per-step Python. The AGV (a mocap body) is moved along its trajectory once per ``step`` call.
+When no effect overrides ``actuate`` the rotor thrusts are constant over the hold and MuJoCo
+gets all its steps at once (``mj_step(..., nstep=n)``): same physics, no per-step Python.
+The AGV (a mocap body) is moved along its trajectory every ``agv_update_s`` while the vehicle
+is high, every hold near the ground (contacts), and before every rendered frame.
 
-:meth:`Plant.measure` returns what a real vehicle's estimator and LiDAR give (state and range),
-:meth:`Plant.truth` the truth that effects see; a controller must only ever get the former.
+Physics at 500 Hz against 1 kHz (semi-implicit Euler, our rate-loop crossover ~30 rad/s):
+the closed-loop lemniscate differs by millimetres (chapter 4 and ``tests/test_sim.py``
+measure it).
+
+:meth:`Plant.measure` returns what a real vehicle's estimator and LiDAR give (state and range,
+optionally with estimator noise, :class:`EstimatorNoise`), :meth:`Plant.truth` the truth that
+effects see; a controller must only ever get the former.
 """
 from __future__ import annotations
 
@@ -33,12 +43,12 @@ import mujoco  # noqa: E402
 
 from ..effects.base import CameraTruth, Effect, TruthState  # noqa: E402
 from ..frames import R_BODY_CAM_NOMINAL, rotmat_to_quat  # noqa: E402
-from ..params import TABLE_I, MultirotorParams  # noqa: E402
+from ..params import LOOP_RATES, TABLE_I, MultirotorParams  # noqa: E402
 from .mixer import allocation_matrix, mix  # noqa: E402
 from .scene import GEOMETRY, SceneGeometry, build_model, marker_corners_marker_m  # noqa: E402
 from .trajectories import Trajectory  # noqa: E402
 
-__all__ = ["Measurement", "Plant"]
+__all__ = ["Measurement", "EstimatorNoise", "Plant"]
 
 #: MuJoCo camera axes in our camera frame: x_mj = x_c, y_mj = -y_c, z_mj = -z_c.
 _R_CAM_MJCAM = np.diag([1.0, -1.0, -1.0])
@@ -65,6 +75,45 @@ class Measurement:
     range_m: float
 
 
+@dataclass(frozen=True)
+class EstimatorNoise:
+    """Optional white Gaussian errors on what :meth:`Plant.measure` returns (default: off).
+
+    Independent draws per measurement, from the plant's own generator (seeded: the same seed
+    gives the same noise). Magnitudes of :meth:`typical` are those of a PX4 EKF2 fusing an
+    optical-flow / RTK-class position source and a MEMS IMU on a 1.5 kg frame: they are
+    assumptions of ours, not from the paper (which does not describe its estimator).
+
+    Attributes:
+        sigma_p_m: position [m] per axis.
+        sigma_v_mps: velocity [m/s] per axis.
+        sigma_att_rad: attitude [rad], a random rotation about each body axis.
+        sigma_w_radps: body rate [rad/s] per axis (also on the 250 Hz inner loop's rates).
+        sigma_range_m: range [m].
+    """
+
+    sigma_p_m: float = 0.0
+    sigma_v_mps: float = 0.0
+    sigma_att_rad: float = 0.0
+    sigma_w_radps: float = 0.0
+    sigma_range_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        for k, v in self.__dict__.items():
+            if not (v >= 0.0 and math.isfinite(v)):
+                raise ValueError(f"EstimatorNoise.{k} must be a finite value >= 0, got {v!r}")
+
+    @classmethod
+    def typical(cls) -> "EstimatorNoise":
+        """2 cm, 2 cm/s, 0.3 deg, 0.005 rad/s, 2 cm (LiDAR-Lite class range)."""
+        return cls(sigma_p_m=0.02, sigma_v_mps=0.02, sigma_att_rad=0.005,
+                   sigma_w_radps=0.005, sigma_range_m=0.02)
+
+    @property
+    def active(self) -> bool:
+        return any(v > 0.0 for v in self.__dict__.values())
+
+
 def _overrides(effect: Effect, hook: str) -> bool:
     return getattr(type(effect), hook) is not getattr(Effect, hook)
 
@@ -81,12 +130,17 @@ class Plant:
         agv_trajectory: the AGV's path (:mod:`pinnvs.sim.trajectories`); ``None`` parks the
             AGV at the origin.
         geometry: sizes of camera mount, legs, AGV (:class:`~pinnvs.sim.scene.SceneGeometry`).
+        estimator_noise: errors on :meth:`measure` (:class:`EstimatorNoise`; default none).
+        effect_hold_s: how long an effect's wrench is held [s] (a whole number of physics
+            steps; default the 250 Hz inner-loop period).
     """
 
     def __init__(self, params: MultirotorParams = TABLE_I, effects: Sequence[Effect] = (),
-                 seed: int = 0, physics_hz: float = 1000.0,
+                 seed: int = 0, physics_hz: float = LOOP_RATES.physics_hz,
                  agv_trajectory: Trajectory | None = None,
-                 geometry: SceneGeometry = GEOMETRY):
+                 geometry: SceneGeometry = GEOMETRY,
+                 estimator_noise: EstimatorNoise | None = None,
+                 effect_hold_s: float = 1.0 / LOOP_RATES.inner_hz):
         if not physics_hz >= 500.0:
             raise ValueError(f"physics_hz must be >= 500 Hz, got {physics_hz!r}")
         for e in effects:
@@ -97,6 +151,14 @@ class Plant:
         self.geometry = geometry
         self.physics_hz = float(physics_hz)
         self.dt = 1.0 / self.physics_hz
+        hold = effect_hold_s * self.physics_hz
+        self.hold_steps = int(round(hold))
+        if self.hold_steps < 1 or abs(hold - self.hold_steps) > 1e-6 * hold:
+            raise ValueError(f"effect_hold_s = {effect_hold_s!r} s must be a whole number of "
+                             f"physics steps of {self.dt:g} s")
+        self.estimator_noise = estimator_noise or EstimatorNoise()
+        if not isinstance(self.estimator_noise, EstimatorNoise):
+            raise TypeError("estimator_noise must be an EstimatorNoise")
         self.effects = list(effects)
         self.seed = seed
         self.agv_trajectory = agv_trajectory
@@ -134,11 +196,15 @@ class Plant:
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         self.rng = np.random.default_rng(self.seed)
+        # the estimator's noise has its own stream: switching it on leaves the effects' draws
+        self._est_rng = np.random.default_rng([int(self.seed), 0x45535449])
         d.qpos[0:3] = p_world
         d.qpos[3:7] = [math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)]
         d.qvel[0:3] = v_world
         self.rotor_thrust_N = mix(self.params.hover_thrust_N, np.zeros(3), self.params)
         self.thrust_cmd_N = self.params.hover_thrust_N
+        # each actuator effect's own previous output (its state), hover thrust at the start
+        self._act_prev = [np.array(self.rotor_thrust_N, dtype=float) for _ in self._actuate_fx]
         for e in self.effects:
             e.reset(self.rng)
         # the true camera: nominal, then each effect's view of it
@@ -205,47 +271,63 @@ class Plant:
                 and math.isfinite(mz)):
             raise ValueError(f"non-finite command: thrust {thrust_N!r} N, moments "
                              f"({mx!r}, {my!r}, {mz!r}) N m")
-        m, d = self.model, self.data
-        self._update_contacts()
-        if self.agv_trajectory is not None and (
-                not self._contacts_off or d.time - self._agv_t >= self.agv_update_s - 1e-9):
-            self._move_agv(float(d.time))
         self.thrust_cmd_N = thrust_N
         a = self._A_inv
         f_cmd = [a[i][0] * thrust_N + a[i][1] * mx + a[i][2] * my + a[i][3] * mz
                  for i in range(4)]
+        m, d = self.model, self.data
         if not self._wrench_fx and not self._actuate_fx:
             fmax = self._fmax
             f = [0.0 if fi < 0.0 else (fmax if fi > fmax else fi) for fi in f_cmd]
             d.ctrl[:] = f
             self.rotor_thrust_N = f
-            mujoco.mj_step(m, d, nstep=n)
+            while n > 0:   # one chunk while high (no contacts), effect holds near the ground
+                self._before_hold()
+                k = n if self._contacts_off else min(n, self.hold_steps)
+                mujoco.mj_step(m, d, nstep=k)
+                n -= k
             return
         f_cmd = np.array(f_cmd)
         xfrc = d.xfrc_applied[self._quad]
-        for _ in range(n):
+        while n > 0:
+            self._before_hold()
+            k = min(n, self.hold_steps)
             s = self.truth()
-            f = f_cmd
-            for e in self._actuate_fx:
-                f = np.asarray(e.actuate(f, np.asarray(self.rotor_thrust_N, dtype=float),
-                                         self.dt, s), dtype=float)
-            f = np.clip(f, 0.0, self._fmax)
-            self.rotor_thrust_N = f
-            d.ctrl[:] = f
-            force_w = np.zeros(3)
-            torque_b = np.zeros(3)
             if self._wrench_fx:
-                s.rotor_thrust_N = f
+                force_w = np.zeros(3)
+                torque_b = np.zeros(3)
                 for e in self._wrench_fx:
                     fw, tb = e.wrench(s, self.rng)
                     force_w += fw
                     torque_b += tb
-            xfrc[0:3] = force_w
-            xfrc[3:6] = s.R_world_body @ torque_b
-            mujoco.mj_step(m, d)
-            if d.qpos[2] - self.geometry.leg_drop_m <= self._contact_ceiling_m + 0.05:
-                self._update_contacts()
+                xfrc[0:3] = force_w
+                xfrc[3:6] = s.R_world_body @ torque_b
+            if self._actuate_fx:
+                prev = self._act_prev
+                for _ in range(k):
+                    f = f_cmd
+                    for i, e in enumerate(self._actuate_fx):
+                        f = np.asarray(e.actuate(f, prev[i], self.dt, s), dtype=float)
+                        prev[i] = f
+                    f = np.clip(f, 0.0, self._fmax)
+                    d.ctrl[:] = f
+                    mujoco.mj_step(m, d)
+                self.rotor_thrust_N = f
+            else:
+                f = np.clip(f_cmd, 0.0, self._fmax)
+                d.ctrl[:] = f
+                self.rotor_thrust_N = f
+                mujoco.mj_step(m, d, nstep=k)
+            n -= k
         xfrc[:] = 0.0
+
+    def _before_hold(self) -> None:
+        """Contacts on/off by height; the AGV moved when due."""
+        self._update_contacts()
+        if self.agv_trajectory is not None and (
+                not self._contacts_off or self.data.time - self._agv_t
+                >= self.agv_update_s - 1e-9):
+            self._move_agv(float(self.data.time))
 
     # -- what is known -----------------------------------------------------------------------
     def _R_world_body(self) -> np.ndarray:
@@ -263,22 +345,45 @@ class Plant:
                           dt=self.dt)
 
     def attitude_rates(self) -> tuple[list[float], list[float]]:
-        """``(q_wb [qw, qx, qy, qz], w_body [rad/s])`` as floats: the same perfect estimator as
-        :meth:`measure`, for the 250 Hz inner loop."""
+        """``(q_wb [qw, qx, qy, qz], w_body [rad/s])`` as floats for the 250 Hz inner loop: the
+        estimator of :meth:`measure` (the rigid body's state, plus rate noise if set)."""
         d = self.data
-        return d.qpos[3:7].tolist(), d.qvel[3:6].tolist()
+        q, w = d.qpos[3:7].tolist(), d.qvel[3:6].tolist()
+        en = self.estimator_noise
+        if en.sigma_w_radps > 0.0:
+            w = (np.asarray(w) + self._est_rng.normal(0.0, en.sigma_w_radps, 3)).tolist()
+        return q, w
 
     def measure(self) -> Measurement:
-        """State estimate and range (perfect estimator: the rigid body's state; the range is
-        MuJoCo's rangefinder, evaluated at the start of the last physics step)."""
+        """State estimate and range: the rigid body's state (plus :attr:`estimator_noise`, off
+        by default); the range is MuJoCo's rangefinder, evaluated at the start of the last
+        physics step."""
         d = self.data
         q = d.qpos[3:7].copy()
+        p, v, w = d.qpos[0:3].copy(), d.qvel[0:3].copy(), d.qvel[3:6].copy()
+        r = float(d.sensordata[self._range_adr])
+        r = r if r >= 0 else math.nan
+        en = self.estimator_noise
+        if en.active:
+            g = self._est_rng
+            p += g.normal(0.0, en.sigma_p_m, 3)
+            v += g.normal(0.0, en.sigma_v_mps, 3)
+            w += g.normal(0.0, en.sigma_w_radps, 3)
+            if en.sigma_att_rad > 0.0:   # q <- q (x) exp(delta / 2), delta a body rotation
+                dq = np.empty(4)
+                delta = g.normal(0.0, en.sigma_att_rad, 3)
+                ang = float(np.linalg.norm(delta))
+                if ang > 0.0:
+                    mujoco.mju_axisAngle2Quat(dq, delta / ang, ang)
+                    qn = np.empty(4)
+                    mujoco.mju_mulQuat(qn, q, dq)
+                    q = qn
+            if math.isfinite(r):
+                r += float(g.normal(0.0, en.sigma_range_m))
         q /= np.linalg.norm(q)
         if q[0] < 0:
             q = -q
-        r = float(d.sensordata[self._range_adr])
-        return Measurement(t=float(d.time), p_world=d.qpos[0:3].copy(), v_world=d.qvel[0:3].copy(),
-                           q_wb=q, w_body=d.qvel[3:6].copy(), range_m=r if r >= 0 else math.nan)
+        return Measurement(t=float(d.time), p_world=p, v_world=v, q_wb=q, w_body=w, range_m=r)
 
     # -- the target and the camera (the vision module uses these) -------------------------
     def agv_state(self) -> tuple[np.ndarray, np.ndarray, float]:

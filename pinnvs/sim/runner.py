@@ -2,14 +2,18 @@
 
 :func:`fly` runs, for each outer-loop tick (``rates.outer_hz``, 50 Hz as in the paper):
 
-1. a camera frame when one is due (``camera_hz``, the outer rate by default), projected or
-   rendered (:mod:`pinnvs.sim.vision`);
+1. the latest camera frame, projected or rendered (:mod:`pinnvs.sim.vision`), with the time
+   it was taken (``image_t``). Frames are taken at ``camera_hz`` on the inner-loop grid: frame
+   ``i`` at the first 250 Hz tick at or after ``i / camera_hz``. By default the projected
+   camera runs at the outer rate (50 Hz) and the rendered one at
+   :data:`~pinnvs.sim.vision.WEBCAM_FPS` (30 frames/s, the paper's Logitech BRIO 500), so
+   the 50 Hz loop sometimes sees the same frame twice (the controller knows its age);
 2. the controller's :meth:`~pinnvs.control.base.Controller.update` on an
    :class:`~pinnvs.control.base.Observation` (state estimate, the latest image features,
    range, the nominal vehicle) -> a :class:`~pinnvs.control.base.Command`;
 3. ``inner_hz / outer_hz`` inner-loop ticks (250 Hz): the attitude (or rate) controller turns
    the setpoint into body moments, and the plant holds them for one inner period of physics
-   (``physics_hz``, 1 kHz).
+   (``physics_hz``, 500 Hz; :mod:`pinnvs.sim.plant` for the effects' zero-order hold).
 
 The log (:class:`pinnvs.logs.FlightLog`) has one row per ``1 / log_hz``: the measured state at
 ``t``, the command issued at ``t`` (thrust; moments = mean of the inner-loop moments over
@@ -35,7 +39,7 @@ from ..logs import IMAGE_COLUMNS, FlightLog
 from ..params import LOOP_RATES, TABLE_I, LoopRates, MultirotorParams
 from .plant import Plant
 from .trajectories import Trajectory, make_trajectory
-from .vision import make_camera
+from .vision import WEBCAM_FPS, make_camera
 
 __all__ = ["fly", "resolve_effects", "make_controller", "LOG_COLUMNS"]
 
@@ -97,7 +101,7 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
         physics_hz: float | None = None, rates: LoopRates = LOOP_RATES,
         camera_hz: float | None = None, start_offset_m=(0.0, 0.0),
         start_yaw_rad: float = 0.0, true_params: MultirotorParams | None = None,
-        keep_images: int = 0) -> FlightLog:
+        keep_images: int = 0, estimator_noise=None) -> FlightLog:
     """Fly one closed-loop flight in the MuJoCo simulator and return its log.
 
     Args:
@@ -116,7 +120,10 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
         record_effects: list the effects by name in the sidecar (False for hidden tests).
         physics_hz: physics rate [Hz] (default ``rates.physics_hz``).
         rates: loop rates (outer 50 Hz, inner 250 Hz).
-        camera_hz: camera frame rate [Hz] (a divisor of the outer rate; default: outer rate).
+        camera_hz: camera frame rate [Hz] (at most the inner-loop rate; default: the outer rate
+            for ``projected``, :data:`~pinnvs.sim.vision.WEBCAM_FPS` (30) for ``rendered``).
+        estimator_noise: optional :class:`~pinnvs.sim.plant.EstimatorNoise` on the state
+            estimate (default: a perfect estimator).
         start_offset_m: vehicle's horizontal start offset from the AGV (x, y) [m].
         start_yaw_rad: vehicle's start yaw [rad].
         true_params: the simulated vehicle if it differs from the nominal one (e.g. a mass
@@ -132,12 +139,18 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
     n_inner = _ratio(inner_hz, outer_hz, "inner loop / outer loop")
     _ratio(physics_hz, inner_hz, "physics / inner loop")
     n_log = _ratio(outer_hz, log_hz, "outer loop / log rate")
-    n_cam = _ratio(outer_hz, camera_hz or outer_hz, "outer loop / camera rate")
+    if camera_hz is None:
+        camera_hz = WEBCAM_FPS if camera == "rendered" else outer_hz
+    camera_hz = float(camera_hz)
+    if not 0.0 < camera_hz <= inner_hz:
+        raise ValueError(f"camera_hz must be in (0, {inner_hz:g}] Hz (the inner-loop rate), "
+                         f"got {camera_hz!r}")
     path = make_trajectory(trajectory, radius_m=radius_m, speed_mps=speed_mps)
     rng = np.random.default_rng(seed)
     fx = resolve_effects(effects, rng)
     plant = Plant(params=true_params or params, effects=fx, seed=seed, physics_hz=physics_hz,
-                  agv_trajectory=path)
+                  agv_trajectory=path, estimator_noise=estimator_noise,
+                  effect_hold_s=1.0 / inner_hz)
     cam = make_camera(camera, plant, **({"keep_image": True} if camera == "rendered"
                                         and keep_images else {}))
     att = AttitudeController(params, rates)
@@ -163,13 +176,17 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
     if progress:
         from tqdm.auto import tqdm
         bar = tqdm(total=n_outer, desc=f"fly {path.name} ({camera})", unit="tick", leave=False)
+    n_phys = int(round(physics_hz / inner_hz))
+    n_frames = 0                       # frames taken so far; frame i is due at i / camera_hz
+    tick_eps = 0.25 / physics_hz
     try:
         for k in range(n_outer):
-            meas = plant.measure()
-            if k % n_cam == 0 or frame is None:
+            if plant.data.time >= n_frames / camera_hz - tick_eps:
                 frame = cam.observe()
+                n_frames += 1
                 if frame.image is not None and len(images) < keep_images:
                     images.append(frame.image)
+            meas = plant.measure()
             obs = Observation(t=meas.t, p_world=meas.p_world, v_world=meas.v_world,
                               q_wb=meas.q_wb, w_body=meas.w_body, uv_px=frame.uv_px,
                               visible=frame.visible, image_t=frame.t, range_m=meas.range_m,
@@ -184,7 +201,6 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
                 row = [meas.t, *meas.p_world, *meas.v_world, *meas.q_wb, *meas.w_body,
                        cmd.thrust_N, 0.0, 0.0, 0.0, *frame.uv_px.ravel(), float(frame.visible),
                        meas.range_m, c[0], c[1], c[2], vt[0], vt[1]]
-            n_phys = int(round(physics_hz / inner_hz))
             if cmd.q_des_wb is not None:
                 q_des = [float(v) for v in cmd.q_des_wb]
             elif cmd.w_des_body is not None:
@@ -193,6 +209,11 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
                 M_fixed = tuple(float(v) for v in cmd.moments_body_Nm)
             thrust = float(cmd.thrust_N)
             for j in range(n_inner):
+                if j and plant.data.time >= n_frames / camera_hz - tick_eps:
+                    frame = cam.observe()   # between outer ticks: seen at the next one
+                    n_frames += 1
+                    if frame.image is not None and len(images) < keep_images:
+                        images.append(frame.image)
                 q, w = plant.attitude_rates()
                 if cmd.q_des_wb is not None:
                     M = att.moments_f(q, w, q_des, cmd.yaw_rate_des)
@@ -234,7 +255,7 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
         "trajectory": {"name": path.name, "radius_m": path.radius_m,
                        "speed_mps": path.speed_mps},
         "altitude_m": altitude_m, "task": task, "controller": getattr(ctrl, "name", "controller"),
-        "camera": camera, "camera_hz": outer_hz / n_cam, "physics_hz": physics_hz,
+        "camera": camera, "camera_hz": camera_hz, "physics_hz": physics_hz,
         "outer_hz": outer_hz, "inner_hz": inner_hz, "status": status,
         "R_body_cam": R_BODY_CAM_NOMINAL.tolist(),
         "t_body_cam": t_body_cam.tolist(),

@@ -23,6 +23,7 @@ from string import Template
 
 import numpy as np
 
+from ..augmented import square_marker_corners
 from ..params import TABLE_I, MultirotorParams
 from .mixer import ROTOR_YAW_SIGN, rotor_positions_body_m
 
@@ -159,8 +160,7 @@ def marker_corners_marker_m(marker_size_m: float) -> np.ndarray:
     Top-left, top-right, bottom-right, bottom-left of the marker image; image right is +x_M
     and image up is +y_M, the face at z_M = 0.
     """
-    h = 0.5 * marker_size_m
-    return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+    return square_marker_corners(marker_size_m)   # one place for the corner order
 
 
 def marker_texture_png(dictionary: str, marker_id: int, marker_size_m: float,

@@ -22,11 +22,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..camera import project
 from ..effects.base import Effect
 from ..params import CameraParams
 from .plant import Plant
 
-__all__ = ["CameraFrame", "ProjectedCamera", "RenderedCamera", "make_camera",
+#: frame rate of the rendered camera by default [frames/s]: the paper's Logitech BRIO 500
+#: webcam delivers 30 frames/s (the 50 Hz outer loop uses the latest frame, with its age)
+WEBCAM_FPS = 30.0
+
+__all__ = ["WEBCAM_FPS", "CameraFrame", "ProjectedCamera", "RenderedCamera", "make_camera",
            "project_points_px", "CAMERA_MODES"]
 
 
@@ -51,15 +56,19 @@ def project_points_px(p_world: np.ndarray, R_world_cam: np.ndarray, p_world_cam:
                       f_px: float) -> tuple[np.ndarray, np.ndarray]:
     """Pinhole projection of world points (N, 3) [m] -> pixels (N, 2) [px] and depths Z_c (N,) [m].
 
-    ``X_c = R_world_cam^T (P - p_world_cam)``, ``u = f X_c / Z_c``, ``v = f Y_c / Z_c`` (the
-    relation behind Eq. 5's interaction matrix).
+    ``X_c = R_world_cam^T (P - p_world_cam)``, then :func:`pinnvs.camera.project`
+    (``u = f X_c / Z_c``, ``v = f Y_c / Z_c``, the relation behind Eq. 5's interaction
+    matrix); a point behind the camera (``Z_c <= 0``) gets NaN pixels instead of an error.
     """
     P_c = (np.asarray(p_world, dtype=float) - p_world_cam) @ R_world_cam
     Z = P_c[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = f_px * P_c[:, :2] / Z[:, None]
+    if Z.min() > 0.0:
+        return project(P_c, f_px), Z
+    uv = np.full((len(Z), 2), np.nan)
+    front = Z > 0.0
+    if front.any():
+        uv[front] = project(P_c[front], f_px)
     return uv, Z
-    # (ProjectedCamera.true_pixels inlines this for speed; tests check they agree)
 
 
 def _pixel_effects(plant: Plant) -> list[Effect]:
@@ -102,16 +111,13 @@ class ProjectedCamera(_Camera):
         """Uncorrupted corner pixels (4, 2) [px] and depths (4,) [m] with the true camera."""
         p = self.plant
         R_wc, p_wc = p.camera_pose_world()
-        P_c = (p.marker_corners_world() - p_wc) @ R_wc
-        Z = P_c[:, 2]
-        if Z.min() <= 0.0:
-            return np.full((4, 2), np.nan), Z
-        return p.camera_truth.f_px * P_c[:, :2] / Z[:, None], Z
+        return project_points_px(p.marker_corners_world(), R_wc, p_wc, p.camera_truth.f_px)
 
     def observe(self) -> CameraFrame:
         uv, Z = self.true_pixels()
-        inside = (Z.min() > 0.0 and np.abs(uv[:, 0]).max() < 0.5 * self.width_px
-                  and np.abs(uv[:, 1]).max() < 0.5 * self.height_px)
+        u, v = uv.T.tolist()
+        hw, hh = 0.5 * self.width_px, 0.5 * self.height_px
+        inside = Z.min() > 0.0 and all(-hw < x < hw for x in u) and all(-hh < y < hh for y in v)
         return self._finish(self.plant.t, uv if inside else None)
 
 
