@@ -79,4 +79,9 @@ def test_loop_margins():
         assert r["wc_rad_s"] > 0
     assert rep["rate roll/pitch"]["wc_rad_s"] > 2.5 * rep["attitude roll/pitch"]["wc_rad_s"]
     assert rep["attitude roll/pitch"]["wc_rad_s"] > 2.5 * rep["position xy"]["wc_rad_s"]
-    assert rep["position xy"]["gm_dB"] > 6
+    for name, r in rep.items():
+        assert r["gm_dB"] > 6, (name, r)                       # upper gain margin
+        assert np.isfinite(r["settling_time_s"]), (name, r)   # was NaN for the rate loops
+    # PID around a double integrator is conditionally stable: a lower gain margin exists
+    assert -40 < rep["altitude z"]["gm_low_dB"] < -6
+    assert rep["rate roll/pitch"]["gm_low_dB"] == -math.inf

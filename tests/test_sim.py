@@ -134,3 +134,69 @@ def test_paths_have_constant_speed(name):
     assert np.median(np.linalg.norm(v - v_fd, axis=1)) < 1e-3
     with pytest.raises(ValueError, match="radius_m"):
         make_trajectory(name, radius_m=-1)
+
+
+def test_actuator_chain_keeps_each_effects_own_state():
+    """Motor lag then thrust scale: the lag's state is its own output, so the rotors settle
+    at scale x command (the first round fed the scaled thrust back into the lag: 2.4x)."""
+    from pinnvs.effects.catalog import MotorLag, ThrustScale
+
+    p = Plant(effects=[MotorLag(tau_s=0.047), ThrustScale(scale=1.0127)])
+    T = 1.1 * TABLE_I.hover_thrust_N
+    p.step(T, np.zeros(3), 0.5)              # 10 time constants
+    assert np.allclose(p.rotor_thrust_N, 1.0127 * T / 4, rtol=1e-4)
+    # and the lag itself: after one time constant from hover, 1 - 1/e of the step
+    p.reset()
+    T0 = TABLE_I.hover_thrust_N
+    p.step(T0 + 2.0, np.zeros(3), 0.048)
+    lagged = (np.asarray(p.rotor_thrust_N) / 1.0127 - T0 / 4) / (2.0 / 4)
+    assert np.allclose(lagged, 1 - np.exp(-0.048 / 0.047), atol=1e-9)
+
+
+def test_effect_wrench_is_held_for_the_inner_period():
+    @dataclass
+    class TimeForce(Effect):
+        """A force that depends on time: sampled at the start of each 4 ms hold."""
+
+        name = "test_time_force"
+        samples: list = field(default_factory=list)
+
+        def wrench(self, s, rng):
+            self.samples.append(s.t)
+            return np.array([0.0, 0.0, 0.0]), np.zeros(3)
+
+    e = TimeForce()
+    p = Plant(effects=[e])
+    p.step(TABLE_I.hover_thrust_N, np.zeros(3), 0.02)
+    assert np.allclose(e.samples, np.arange(5) * 0.004)
+    assert p.hold_steps == round(p.physics_hz * 0.004)
+
+
+def test_physics_500_hz_matches_1_khz():
+    from pinnvs.sim.runner import fly
+
+    a = fly(duration_s=5.0, physics_hz=1000.0)
+    b = fly(duration_s=5.0, physics_hz=500.0)
+    assert np.abs(a.p_world - b.p_world).max() < 2e-3      # [m]
+    assert b.meta["physics_hz"] == 500.0
+
+
+def test_estimator_noise_is_seeded_and_has_its_magnitude():
+    from pinnvs.sim.plant import EstimatorNoise
+
+    en = EstimatorNoise(sigma_p_m=0.05, sigma_v_mps=0.1, sigma_att_rad=0.01, sigma_range_m=0.02)
+    p, q = Plant(estimator_noise=en, seed=3), Plant(estimator_noise=en, seed=3)
+    P = np.array([p.measure().p_world for _ in range(4000)])
+    assert np.allclose(P.std(axis=0), 0.05, rtol=0.06)
+    assert np.allclose(P.mean(axis=0), [0, 0, 4.0], atol=0.005)
+    m1 = p.measure()
+    ang = [2 * np.arccos(min(1.0, abs(p.measure().q_wb[0]))) for _ in range(2000)]
+    # the angle of a 3-D Gaussian rotation: Maxwell, mean 2 sigma sqrt(2 / pi)
+    assert abs(np.mean(ang) - 2 * 0.01 * np.sqrt(2 / np.pi)) < 0.001
+    assert np.isclose(np.linalg.norm(m1.q_wb), 1.0)
+    r = Plant(estimator_noise=en, seed=3)
+    assert np.array_equal(r.measure().p_world, Plant(estimator_noise=en, seed=3).measure().p_world)
+    clean = Plant().measure()
+    assert np.array_equal(clean.p_world, [0, 0, 4.0])
+    with pytest.raises(ValueError, match="sigma_p_m"):
+        EstimatorNoise(sigma_p_m=-1.0)

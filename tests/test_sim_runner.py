@@ -89,3 +89,44 @@ def test_rendered_short_flight_tracks():
     log = fly(duration_s=2.0, camera="rendered", trajectory="cardioid", seed=2)
     assert log.data["visible"].mean() >= 0.95
     assert log.meta["camera"] == "rendered"
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_pid_tracks_under_the_real_preset(seed):
+    """The data-collection flight of D's `real` half: motor lag, image latency, wind ..."""
+    log = fly(duration_s=20.0, effects="real", seed=seed)
+    s = summarize(log)
+    assert s["visible_fraction"] >= 0.90, s
+    assert s["horizontal_rms_after_5s_m"] <= 0.5, s
+
+
+def test_pid_lands_under_the_real_preset():
+    for seed in (0, 2):
+        log = fly(duration_s=20.0, task="land", altitude_m=2.5, speed_mps=0.3,
+                  effects="real", seed=seed)
+        assert log.meta["status"] == "landed"
+        d = log.data
+        touch = d.iloc[int(np.argmax(d["thrust"].to_numpy() == 0.0))]
+        # thrust cut over the 0.62 m plate
+        assert np.hypot(touch["x"] - touch["tx"], touch["y"] - touch["ty"]) < 0.31
+
+
+def test_camera_rate_and_frame_age():
+    log = fly(duration_s=2.0, camera_hz=30.0, seed=0)
+    u = log.data["u1"].to_numpy()
+    new = np.count_nonzero(np.diff(u) != 0) + 1          # a new frame changes the pixels
+    assert 55 <= new <= 61                                # 30 frames/s over 2 s
+    assert log.meta["camera_hz"] == 30.0
+    with pytest.raises(ValueError, match="camera_hz"):
+        fly(duration_s=0.1, camera_hz=500.0)
+
+
+def test_estimator_noise_option_in_a_flight():
+    from pinnvs.sim.plant import EstimatorNoise
+
+    a = fly(duration_s=3.0, estimator_noise=EstimatorNoise.typical(), seed=5)
+    b = fly(duration_s=3.0, estimator_noise=EstimatorNoise.typical(), seed=5)
+    c = fly(duration_s=3.0, seed=5)
+    pd.testing.assert_frame_equal(a.data, b.data, check_exact=True)
+    assert not np.allclose(a.data["vx"], c.data["vx"])
+    assert summarize(a)["visible_fraction"] >= 0.95

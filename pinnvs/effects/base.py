@@ -1,17 +1,23 @@
 """The contract every physical effect follows: injected by the simulator, fitted by diagnosis.
 
 An effect is one named physical term with documented physics, units and parameters. The
-simulator (``pinnvs.sim``) calls the *injection* hooks below at every physics step or camera
-frame; the diagnosis (``pinnvs.diagnose``) calls the *fitting* side, which sees only what a
-flight log holds. The simulator passes an effect the truth state; a controller or a model never
+simulator (``pinnvs.sim``) calls the *injection* hooks below during the physics (see each
+hook) or at each camera frame; the diagnosis (``pinnvs.diagnose``) calls the *fitting* side,
+which sees only what a flight log holds. The simulator passes an effect the truth state; a controller or a model never
 sees an effect object or its parameters (only what a real vehicle could measure crosses).
 
 Injection hooks (defaults do nothing, so an effect overrides only what it touches):
 
-* :meth:`Effect.wrench` -> ``(force_world [N], torque_body [N m])`` added to the rigid body
-  every physics step;
+* :meth:`Effect.wrench` -> ``(force_world [N], torque_body [N m])`` added to the rigid body,
+  evaluated on the truth at the start of each *effect hold* (the 250 Hz inner-loop period,
+  4 ms; ``Plant.effect_hold_s``) and held over it (zero-order hold: drag, wind, disturbances
+  change far slower than that);
 * :meth:`Effect.actuate` -> the rotor thrusts actually produced from the commanded ones
-  (motor lag, thrust scale, propeller asymmetry ...);
+  (motor lag, thrust scale, propeller asymmetry ...), called every physics step (``dt``) so
+  that actuator dynamics stay exactly discretised. Effects chain in order: each gets the
+  previous effect's output as its command, and as ``thrust_prev_N`` *its own* output of the
+  previous step (its state; hover thrust at the start), not the chain's final thrust. The
+  truth ``s`` it gets is that of the start of the hold;
 * :meth:`Effect.camera` -> the true camera (focal length, mounting rotation) that the
   simulator projects with, while the log's sidecar keeps the nominal one;
 * :meth:`Effect.corrupt_pixels` -> measured pixels from true ones (noise, latency, dropouts).
