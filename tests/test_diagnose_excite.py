@@ -20,13 +20,32 @@ def test_motor_lag_cannot_tell_on_a_steady_hover_then_found_on_altitude_steps():
                        start_offset_m=(3.0, 0.0))
     f = diagnose(hf.log).finding("motor_lag")
     assert f.status == "cannot tell" and "thrust" in f.message, f.message
-    hf = hidden_flight(100, names=["motor_lag"], **excitation_flight("motor_lag", 20, seed=100))
-    d = diagnose(hf.log)
-    top = d.findings[0]
-    assert top.name == "motor_lag" and top.significant, d.table()
-    # first-order regressor on 50 Hz commands: tau comes out low (see the report), not wrong
-    assert 0.5 * hf.effects[0].tau_s < top.params["tau_s"] < 1.1 * hf.effects[0].tau_s
-    assert d.error_after["translational"] < 0.6 * d.error_before["translational"], d.table()
+    for seed in (100, 101):
+        hf = hidden_flight(seed, names=["motor_lag"], **excitation_flight("motor_lag", 20, seed))
+        d = diagnose(hf.log)
+        top = d.findings[0]
+        assert top.name == "motor_lag" and top.significant, d.table()
+        # the exact lag on the logged (50 Hz, held) commands: tau within 5 % of the drawn one
+        assert top.params["tau_s"] == pytest.approx(hf.effects[0].tau_s, rel=0.05), d.table()
+        assert 0 < top.std["tau_s"] < 0.2 * top.params["tau_s"]
+        assert d.error_after["translational"] <= 0.5 * d.error_before["translational"], d.table()
+
+
+def test_lagged_command_is_the_exact_first_order_step_response():
+    from pinnvs.effects.catalog import MotorLag, lagged_mean_command
+    tau, dt = 0.05, 0.02
+    t = np.arange(11) * dt
+    cmd = np.r_[0.0, np.ones(9)]                      # a unit step held from t = dt
+    mean = lagged_mean_command(t, cmd, tau)
+    k = np.arange(1, 10)
+    # closed form: mean of 1 - exp(-(s - dt)/tau) over [t_k, t_k + dt]
+    ref = 1 - tau / dt * (np.exp(-(t[k] - dt) / tau) - np.exp(-(t[k + 1] - dt) / tau))
+    np.testing.assert_allclose(mean[1:], ref, rtol=1e-12)
+    # and the injection side, stepped at 1 ms, agrees at the interval ends
+    f, lag = 0.0, MotorLag(tau_s=tau)
+    for _ in range(20 * 5):
+        f = lag.actuate(1.0, f, 1e-3, None)
+    assert f == pytest.approx(1 - np.exp(-0.1 / tau), rel=1e-9)
 
 
 def test_ground_effect_found_on_a_low_hover_with_altitude_steps():
@@ -45,3 +64,24 @@ def test_ground_effect_found_on_a_low_hover_with_altitude_steps():
 def test_clean_excitation_flight_flags_nothing():
     hf = hidden_flight(102, names=[], **excitation_flight("ground_effect", 20, seed=102))
     assert not diagnose(hf.log).significant
+
+
+def test_speed_sweep_tells_linear_from_quadratic_drag_where_constant_speed_cannot():
+    from pinnvs.diagnose.excite import SpeedSweepController
+    for name, seed in (("linear_drag", 100), ("quadratic_drag", 101)):
+        hf = hidden_flight(seed, names=[name], **excitation_flight("drag", 20, seed))
+        sp = np.linalg.norm(hf.log.v_world[:, :2], axis=1)
+        assert sp.max() - sp.min() > 1.0 and sp.max() > 1.6 * sp.min()   # the speed sweeps
+        d = diagnose(hf.log)
+        top = d.findings[0]
+        assert top.name == name and top.status == "significant", d.table()
+        assert not top.ambiguous_with
+        assert d.error_after["translational"] <= 0.5 * d.error_before["translational"]
+    c = hf.effects[0].c
+    assert top.params["c"] == pytest.approx(c, rel=0.05)
+    # the same drag on the constant-speed lemniscate: found, but told apart it is not
+    d = diagnose(hidden_flight(101, names=["quadratic_drag"]).log)
+    top = d.findings[0]
+    assert top.name in ("linear_drag", "quadratic_drag") and top.status == "ambiguous", d.table()
+    with pytest.raises(ValueError, match="amplitude_m"):
+        SpeedSweepController(amplitude_m=0.0)

@@ -47,10 +47,6 @@ class AttitudeGains:
 DEFAULT_ATTITUDE_GAINS = AttitudeGains()
 
 
-def _clip(x: float, lim: float) -> float:
-    return -lim if x < -lim else (lim if x > lim else x)
-
-
 class RateController:
     """PI(D) body-rate controller -> body moments [N m] (call at ``rates.inner_hz``).
 
@@ -67,6 +63,12 @@ class RateController:
         self.params, self.rates, self.gains = params, rates, gains
         self.dt = 1.0 / rates.inner_hz
         self._J = tuple(float(j) for j in params.inertia_kgm2)
+        # the gains as plain floats, once (the dataclass is frozen): attribute and tuple
+        # look-ups are most of the cost of a 3-axis PI at this size
+        self._kp = tuple(float(k) for k in gains.k_rate_p)
+        self._ki = tuple(float(k) for k in gains.k_rate_i)
+        self._kd = tuple(float(k) for k in gains.k_rate_d)
+        self._imax = tuple(float(k) for k in gains.i_max)
         self.reset()
 
     def reset(self) -> None:
@@ -76,21 +78,34 @@ class RateController:
     def moments_f(self, wx: float, wy: float, wz: float, wdx: float, wdy: float, wdz: float
                   ) -> tuple[float, float, float]:
         """:meth:`moments` on floats: ``(M_x, M_y, M_z)`` [N m]."""
-        g, dt, I = self.gains, self.dt, self._integral
-        w, wd = (wx, wy, wz), (wdx, wdy, wdz)
-        alpha = [0.0, 0.0, 0.0]
-        for i in range(3):
-            e = wd[i] - w[i]
-            I[i] = _clip(I[i] + g.k_rate_i[i] * e * dt, g.i_max[i])
-            alpha[i] = g.k_rate_p[i] * e + I[i]
-            if self._w_prev is not None and g.k_rate_d[i]:
-                alpha[i] -= g.k_rate_d[i] * (w[i] - self._w_prev[i]) / dt
-        self._w_prev = w
+        dt, I = self.dt, self._integral
+        kpx, kpy, kpz = self._kp
+        kix, kiy, kiz = self._ki
+        lx, ly, lz = self._imax
+        ex, ey, ez = wdx - wx, wdy - wy, wdz - wz
+        ix = I[0] + kix * ex * dt         # integral of the rate error, clipped at i_max
+        ix = -lx if ix < -lx else (lx if ix > lx else ix)
+        iy = I[1] + kiy * ey * dt
+        iy = -ly if iy < -ly else (ly if iy > ly else iy)
+        iz = I[2] + kiz * ez * dt
+        iz = -lz if iz < -lz else (lz if iz > lz else iz)
+        I[0], I[1], I[2] = ix, iy, iz
+        ax, ay, az = kpx * ex + ix, kpy * ey + iy, kpz * ez + iz
+        w_prev = self._w_prev
+        if w_prev is not None:   # derivative on the measurement (off by default)
+            kdx, kdy, kdz = self._kd
+            if kdx:
+                ax -= kdx * (wx - w_prev[0]) / dt
+            if kdy:
+                ay -= kdy * (wy - w_prev[1]) / dt
+            if kdz:
+                az -= kdz * (wz - w_prev[2]) / dt
+        self._w_prev = (wx, wy, wz)
         Jx, Jy, Jz = self._J
         # M = J alpha + w x (J w)
-        return (Jx * alpha[0] + wy * Jz * wz - wz * Jy * wy,
-                Jy * alpha[1] + wz * Jx * wx - wx * Jz * wz,
-                Jz * alpha[2] + wx * Jy * wy - wy * Jx * wx)
+        return (Jx * ax + wy * Jz * wz - wz * Jy * wy,
+                Jy * ay + wz * Jx * wx - wx * Jz * wz,
+                Jz * az + wx * Jy * wy - wy * Jx * wx)
 
     def moments(self, w_body, w_des_body) -> np.ndarray:
         """Body moments (3,) [N m] from the body rate and its setpoint (3,) [rad/s]."""
@@ -113,6 +128,8 @@ class AttitudeController:
                  gains: AttitudeGains = DEFAULT_ATTITUDE_GAINS):
         self.params, self.rates, self.gains = params, rates, gains
         self.rate = RateController(params, rates, gains)
+        self._k_att = tuple(float(k) for k in gains.k_att)
+        self._rate_max = tuple(float(k) for k in gains.rate_max)
 
     def reset(self) -> None:
         self.rate.reset()
@@ -128,14 +145,17 @@ class AttitudeController:
         ey = w0 * y1 + x0 * z1 - y0 * w1 - z0 * x1
         ez = w0 * z1 - x0 * y1 + y0 * x1 - z0 * w1
         s = 2.0 if ew >= 0 else -2.0
-        k, lim = self.gains.k_att, self.gains.rate_max
-        wd = [k[0] * s * ex, k[1] * s * ey, k[2] * s * ez]
+        kx, ky, kz = self._k_att
+        lx, ly, lz = self._rate_max
+        wdx, wdy, wdz = kx * s * ex, ky * s * ey, kz * s * ez
         if yaw_rate_des:
             # yaw rate about the world z axis, expressed in the body frame (R^T e_3)
-            wd[0] += yaw_rate_des * 2 * (x0 * z0 - w0 * y0)
-            wd[1] += yaw_rate_des * 2 * (y0 * z0 + w0 * x0)
-            wd[2] += yaw_rate_des * (1 - 2 * (x0 * x0 + y0 * y0))
-        return _clip(wd[0], lim[0]), _clip(wd[1], lim[1]), _clip(wd[2], lim[2])
+            wdx += yaw_rate_des * 2 * (x0 * z0 - w0 * y0)
+            wdy += yaw_rate_des * 2 * (y0 * z0 + w0 * x0)
+            wdz += yaw_rate_des * (1 - 2 * (x0 * x0 + y0 * y0))
+        return (-lx if wdx < -lx else (lx if wdx > lx else wdx),
+                -ly if wdy < -ly else (ly if wdy > ly else wdy),
+                -lz if wdz < -lz else (lz if wdz > lz else wdz))
 
     def rate_setpoint(self, q_wb, q_des_wb, yaw_rate_des: float | None = None) -> np.ndarray:
         """Body-rate setpoint (3,) [rad/s] from the attitude error."""

@@ -81,12 +81,18 @@ def target_from_marker(uv_px: np.ndarray, f_px: float, marker_size_m: float,
     ``s`` seen head-on at depth ``Z`` is ``f sqrt(2) s / Z``, so ``Z = f sqrt(2) s / d_px``;
     the centre's ray is the diagonals' mean point ``(u, v)``: ``X_c = Z (u / f, v / f, 1)``.
     """
-    uv = np.asarray(uv_px, dtype=float)
-    d_px = 0.5 * (np.linalg.norm(uv[0] - uv[2]) + np.linalg.norm(uv[1] - uv[3]))
+    (u0, v0), (u1, v1), (u2, v2), (u3, v3) = np.asarray(uv_px, dtype=float).reshape(4, 2).tolist()
+    d_px = 0.5 * (math.hypot(u0 - u2, v0 - v2) + math.hypot(u1 - u3, v1 - v3))
     Z = f_px * math.sqrt(2.0) * marker_size_m / d_px
-    c = uv.mean(axis=0)
-    X_c = Z * np.array([c[0] / f_px, c[1] / f_px, 1.0])
-    return np.asarray(R_world_body) @ (R_body_cam @ X_c)
+    xc, yc = Z * ((u0 + u1 + u2 + u3) / 4.0 / f_px), Z * ((v0 + v1 + v2 + v3) / 4.0 / f_px)
+    # R_world_body (R_body_cam X_c), in floats (3-vectors: numpy's call overhead dominates)
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = np.asarray(R_body_cam).tolist()
+    bx = a00 * xc + a01 * yc + a02 * Z
+    by = a10 * xc + a11 * yc + a12 * Z
+    bz = a20 * xc + a21 * yc + a22 * Z
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(R_world_body).tolist()
+    return np.array([r00 * bx + r01 * by + r02 * bz, r10 * bx + r11 * by + r12 * bz,
+                     r20 * bx + r21 * by + r22 * bz])
 
 
 @dataclass(frozen=True)
@@ -183,7 +189,7 @@ class ImagePID(Controller):
         self._pt: np.ndarray | None = None   # target position estimate (x, y) [m]
         self._vt = np.zeros(2)              # target velocity estimate [m/s]
         self._last_seen = -math.inf
-        self._int_xy = np.zeros(2)
+        self._int_xy = (0.0, 0.0)     # integral of the horizontal error [m s]
         self._int_z = 0.0
         self._z_ref: float | None = None
         self._yaw: float | None = None
@@ -224,11 +230,17 @@ class ImagePID(Controller):
         self._image_t = obs.image_t
         prm = obs.params
         p_img, R_img = self._pose_at(obs.image_t - self.image_delay_s)
-        rel = target_from_marker(obs.uv_px, prm.camera.f_px, prm.camera.marker_size_m, R_img)
-        meas = p_img[:2] + R_img[:2] @ obs.t_body_cam_m + rel[:2]
+        rx, ry, _ = target_from_marker(obs.uv_px, prm.camera.f_px, prm.camera.marker_size_m,
+                                       R_img).tolist()
+        # the marker's centre: vehicle + R t_body_cam + the camera-relative offset [m]
+        tx, ty, tz = np.asarray(obs.t_body_cam_m, dtype=float).tolist()
+        (r00, r01, r02), (r10, r11, r12), _ = R_img.tolist()
+        px, py = float(p_img[0]), float(p_img[1])
+        meas = np.array([px + (r00 * tx + r01 * ty + r02 * tz) + rx,
+                         py + (r10 * tx + r11 * ty + r12 * tz) + ry])
         self._last_seen = obs.t
         if self._pt is None:
-            self._pt = meas.copy()
+            self._pt = meas
             return
         # the frame is (obs.t - image_t) old: the filter compares it with its estimate then
         age = max(0.0, obs.t - obs.image_t + self.image_delay_s)
@@ -237,61 +249,68 @@ class ImagePID(Controller):
         self._vt = self._vt + (g.beta / self.dt) * r
 
     def update(self, obs: Observation) -> Command:
-        g, prm = self.gains, obs.params
+        g, prm, dt = self.gains, obs.params, self.dt
         R_wb = np.empty(9)
         mujoco.mju_quat2Mat(R_wb, np.asarray(obs.q_wb, dtype=float))
         R_wb = R_wb.reshape(3, 3)
-        self._hist.append((obs.t, np.asarray(obs.p_world, dtype=float), R_wb))
+        p_world = np.asarray(obs.p_world, dtype=float)
+        self._hist.append((obs.t, p_world, R_wb))
         if self._yaw is None:
             self._yaw = math.atan2(R_wb[1, 0], R_wb[0, 0])
-            self._z_ref = float(obs.p_world[2]) if self.task == "land" else self.altitude_m
-        if self._landed or (self.task == "land" and np.isfinite(obs.range_m)
+            self._z_ref = float(p_world[2]) if self.task == "land" else self.altitude_m
+        if self._landed or (self.task == "land" and math.isfinite(obs.range_m)
                             and obs.range_m < self.touchdown_range_m):
             self._landed = True
-            return Command(thrust_N=0.0, q_des_wb=obs.q_wb.copy())
+            return Command(thrust_N=0.0, q_des_wb=np.array(obs.q_wb, dtype=float))
         self._update_target(obs)
         self._lost_s = obs.t - self._last_seen
-        p, v = obs.p_world, obs.v_world
+        # 2- and 3-vectors as floats from here on (numpy's call overhead dominates at this size)
+        px, py, pz = p_world.tolist()
+        vx, vy, vz = np.asarray(obs.v_world, dtype=float).tolist()
         if self._pt is None:   # never seen: hold position
-            e_xy, v_t = np.zeros(2), np.zeros(2)
+            ex = ey = vtx = vty = 0.0
         else:
-            e_xy, v_t = self._pt - p[:2], self._vt
+            ptx, pty = (float(c) for c in self._pt)
+            vtx, vty = (float(c) for c in self._vt)
+            ex, ey = ptx - px, pty - py
         seen = self._lost_s <= g.coast_s
-        a_xy = g.kp_xy * e_xy + g.kd_xy * (v_t - v[:2]) + g.ki_xy * self._int_xy
-        n = math.hypot(a_xy[0], a_xy[1])
+        ix, iy = self._int_xy
+        ax = g.kp_xy * ex + g.kd_xy * (vtx - vx) + g.ki_xy * ix
+        ay = g.kp_xy * ey + g.kd_xy * (vty - vy) + g.ki_xy * iy
+        n = math.hypot(ax, ay)
         if n > g.a_max_xy:
-            a_xy *= g.a_max_xy / n
+            ax, ay = ax * (g.a_max_xy / n), ay * (g.a_max_xy / n)
         elif seen:   # anti-windup: integrate only while unsaturated and the target is seen
-            self._int_xy = np.clip(self._int_xy + e_xy * self.dt, -g.i_max, g.i_max)
+            lim = g.i_max
+            self._int_xy = (min(max(ix + ex * dt, -lim), lim), min(max(iy + ey * dt, -lim), lim))
         # vertical: hold the altitude (climb while searching), or descend once centred
         vz_ref = 0.0
         if self.searching and self.task == "track":
             if self._search_dz < g.search_climb_max_m:
                 vz_ref = g.search_climb_mps
-                self._search_dz += vz_ref * self.dt
+                self._search_dz += vz_ref * dt
         elif self._search_dz > 0.0:   # found again: back down to the set altitude
             vz_ref = -g.search_climb_mps
-            self._search_dz = max(0.0, self._search_dz + vz_ref * self.dt)
+            self._search_dz = max(0.0, self._search_dz + vz_ref * dt)
         if self.task == "land":
             # descend while centred over the marker and moving with it, and blind (the marker
             # is too close to fit the image) once the descent has come low enough
-            dv = v_t - v[:2]
-            ready = (self._pt is not None and math.hypot(e_xy[0], e_xy[1]) < self.land_radius_m
-                     and math.hypot(dv[0], dv[1]) < self.land_speed_match_mps)
+            ready = (self._pt is not None and math.hypot(ex, ey) < self.land_radius_m
+                     and math.hypot(vtx - vx, vty - vy) < self.land_speed_match_mps)
             if ready or (self._descending and not obs.visible):
                 self._descending = True
                 vz_ref = -self.descent_mps
-                self._z_ref += vz_ref * self.dt
+                self._z_ref += vz_ref * dt
             z_ref = self._z_ref
         else:
             z_ref = self._z_ref + self._search_dz
-        e_z = z_ref - p[2]
+        e_z = z_ref - pz
         if not self._thrust_floor:
-            self._int_z = min(max(self._int_z + e_z * self.dt, -g.i_max), g.i_max)
-        a_z = g.kp_z * e_z + g.kd_z * (vz_ref - v[2]) + g.ki_z * self._int_z
+            self._int_z = min(max(self._int_z + e_z * dt, -g.i_max), g.i_max)
+        a_z = g.kp_z * e_z + g.kd_z * (vz_ref - vz) + g.ki_z * self._int_z
         self._thrust_floor = a_z < -0.9 * prm.g_mps2
-        thrust, q_des = thrust_attitude_from_acceleration(
-            np.array([a_xy[0], a_xy[1], a_z]), self._yaw, R_wb, prm)
+        thrust, q_des = thrust_attitude_from_acceleration((ax, ay, a_z), self._yaw, R_wb, prm)
         return Command(thrust_N=thrust, q_des_wb=q_des,
-                       info={"e_xy": e_xy, "target_xy": None if self._pt is None else self._pt,
+                       info={"e_xy": np.array([ex, ey]),
+                             "target_xy": None if self._pt is None else self._pt,
                              "searching": self.searching})

@@ -8,6 +8,12 @@ effects a tracking flight at 4 m leaves unexcited are
 * ``ground_effect``: the extra thrust ``~ rho^2 T / (16 h^2)`` is 6e-5 of the thrust at 4 m and
   about 1 % at 0.3 m.
 
+A third flight tells apart two effects that a constant-speed path confuses: linear drag
+(``~ v``) and quadratic drag (``~ |v| v``) are proportional to each other when ``|v|`` is
+constant. :class:`SpeedSweepController` flies a Lissajous figure about its start point,
+``x = A sin(w t)``, ``y = (A / 2) sin(2 w t)``, whose speed sweeps from ~0 to its peak twice a
+period: over that range ``|v| v`` and ``v`` differ in shape, not only in scale.
+
 :class:`StepHoldController` flies both: it holds its horizontal start position (no target
 tracking, so that a low hover stays clear of the ground vehicle) and follows a piecewise
 constant altitude schedule, so that each step of the set point is a step of the commanded
@@ -25,8 +31,8 @@ import numpy as np
 from ..control.base import Command, Observation
 from ..control.pid import ImagePID
 
-__all__ = ["StepHoldController", "altitude_steps", "MOTOR_LAG_FLIGHT", "GROUND_EFFECT_FLIGHT",
-           "excitation_flight"]
+__all__ = ["StepHoldController", "SpeedSweepController", "altitude_steps",
+           "MOTOR_LAG_FLIGHT", "GROUND_EFFECT_FLIGHT", "DRAG_FLIGHT", "excitation_flight"]
 
 
 def altitude_steps(duration_s: float, levels_m: Sequence[float], step_s: float,
@@ -85,20 +91,70 @@ class StepHoldController(ImagePID):
         return super().update(obs)
 
 
+class SpeedSweepController(ImagePID):
+    """Hold the altitude; follow a Lissajous figure about the start point (see module doc).
+
+    The set point ``x = A sin(w t)``, ``y = (A / 2) sin(2 w t)`` (start-relative, world
+    [m]) and its velocity feed the PID as its "target" (no marker needed); the speed of the
+    set point sweeps between 0 and ``A w sqrt(2)`` [m/s].
+
+    Args:
+        amplitude_m: ``A`` [m].
+        period_s: ``2 pi / w`` [s].
+        altitude_m: the altitude held [m].
+        **pid_kwargs: passed to :class:`~pinnvs.control.pid.ImagePID`.
+    """
+
+    name = "speed-sweep"
+
+    def __init__(self, amplitude_m: float = 3.0, period_s: float = 8.0,
+                 altitude_m: float = 4.0, **pid_kwargs):
+        if amplitude_m <= 0 or period_s <= 0:
+            raise ValueError(f"amplitude_m [m] and period_s [s] must be > 0, got "
+                             f"{amplitude_m}, {period_s}")
+        self.amplitude_m, self.period_s = float(amplitude_m), float(period_s)
+        self._origin: np.ndarray | None = None
+        super().__init__(altitude_m=altitude_m, task="track", **pid_kwargs)
+
+    def set_point(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Start-relative set point (x, y) [m] and its velocity [m/s] at ``t`` [s]."""
+        A, w = self.amplitude_m, 2.0 * np.pi / self.period_s
+        p = np.array([A * np.sin(w * t), 0.5 * A * np.sin(2 * w * t)])
+        v = np.array([A * w * np.cos(w * t), A * w * np.cos(2 * w * t)])
+        return p, v
+
+    def _update_target(self, obs: Observation, *_args) -> None:
+        if self._origin is None:
+            self._origin = np.asarray(obs.p_world[:2], dtype=float).copy()
+        p, v = self.set_point(obs.t)
+        self._pt, self._vt = self._origin + p, v
+        self._last_seen = obs.t         # always "in sight": never the PID's search climb
+
+
 #: altitude steps of +-0.5..1 m every 1.5 s at 2.5-4 m: thrust steps for the motor lag.
 MOTOR_LAG_FLIGHT = {"levels_m": (2.5, 3.0, 3.5, 4.0), "step_s": 1.5}
 #: a low hover stepping between 0.25 and 0.6 m every 2 s: the ground effect, in both parts.
 GROUND_EFFECT_FLIGHT = {"levels_m": (0.25, 0.35, 0.45, 0.6), "step_s": 2.0}
+#: a Lissajous figure of 3 m amplitude in 8 s at 4 m: set-point speeds from 0 to 3.3 m/s.
+DRAG_FLIGHT = {"amplitude_m": 3.0, "period_s": 8.0, "altitude_m": 4.0}
 
 
 def excitation_flight(kind: str, duration_s: float, seed: int = 0) -> dict:
-    """``fly()`` keyword arguments (schedule 5 s longer than ``duration_s``, for a settling
-    start) for a flight that excites ``kind`` (``"motor_lag"`` or
-    ``"ground_effect"``): a :class:`StepHoldController`, its start altitude, and a start
-    3 m beside the ground vehicle's path (which the vehicle then never crosses)."""
+    """``fly()`` keyword arguments for a flight that excites ``kind``:
+
+    * ``"motor_lag"``, ``"ground_effect"``: a :class:`StepHoldController` (schedule 5 s
+      longer than ``duration_s``, for a settling start), its start altitude, and a start
+      3 m beside the ground vehicle's path (which the vehicle then never crosses);
+    * ``"drag"``: a :class:`SpeedSweepController` (:data:`DRAG_FLIGHT`), started 3 m beside
+      the ground vehicle's path (the marker is not needed).
+    """
+    if kind == "drag":
+        return {"controller": SpeedSweepController(**DRAG_FLIGHT),
+                "altitude_m": DRAG_FLIGHT["altitude_m"], "start_offset_m": (3.0, 0.0)}
     spec = {"motor_lag": MOTOR_LAG_FLIGHT, "ground_effect": GROUND_EFFECT_FLIGHT}.get(kind)
     if spec is None:
-        raise KeyError(f"no excitation flight for '{kind}'; have: motor_lag, ground_effect")
+        raise KeyError(f"no excitation flight for '{kind}'; have: motor_lag, ground_effect, "
+                       f"drag")
     sched = altitude_steps(duration_s + 5.0, spec["levels_m"], spec["step_s"], seed)
     return {"controller": StepHoldController(sched), "altitude_m": float(sched[0, 1]),
             "start_offset_m": (3.0, 0.0)}

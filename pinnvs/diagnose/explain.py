@@ -17,6 +17,15 @@ clears both thresholds:
 * ``min_floor``: at least this much mean power per touched sample in noise-floor units
   (default 0.1, i.e. an effect whose RMS is >= ~0.3 noise floors): "above the noise floor".
 
+**Profile parameters.** An effect whose parameter enters its regressors nonlinearly
+(``Effect.profile``: motor lag's time constant ``tau``) contributes a fixed-coefficient
+column (``Effect.fixed``: the lag's *produced minus commanded* thrust and moments, coefficient
+1, computed by the exact discrete lag of the logged commands). Its parameter is found by a 1-D
+search on the cross-validated residual power, beside the effects already selected: a
+log-spaced grid of :data:`PROFILE_GRID` values on the effect's range, refined by a parabola
+in ``log tau`` through the best grid point and its neighbours; the bootstrap repeats that
+search on every resample for the parameter's standard deviation.
+
 Bootstrap over time blocks (1 s moving blocks, 100 resamples) gives each coefficient's
 standard deviation; a selected effect must also have a coefficient >= 3 standard deviations
 from zero.
@@ -156,12 +165,22 @@ def _available(cls: type[Effect], ld: LogData) -> str | None:
 @dataclass
 class _Design:
     y: np.ndarray                 # (rows,) whitened residual
-    X: dict[str, np.ndarray]      # effect -> (rows, terms)
-    terms: dict[str, list[str]]
+    X: dict[str, np.ndarray]      # effect -> (rows, free terms)
+    terms: dict[str, list[str]]   # effect -> its free (fitted, linear) terms
     tidx: np.ndarray              # interval index of each row
     chan: np.ndarray              # channel name of each row
     touched: dict[str, np.ndarray]  # effect -> bool rows it acts on
     noise: dict[str, np.ndarray]    # effect -> (rows, terms) white-noise sd of each regressor
+    # effects with a profile parameter (motor lag's tau): the fixed-coefficient column at
+    # the current value, the value, and a grid of columns for the 1-D search
+    offset: dict[str, np.ndarray] = field(default_factory=dict)
+    value: dict[str, float] = field(default_factory=dict)
+    grid: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+    make: dict = field(default_factory=dict)   # effect -> value -> (column, noise column)
+
+
+#: candidate values of a profile parameter on its range (log-spaced), before refinement
+PROFILE_GRID = 40
 
 
 def design(ld: LogData, base: Model, names: Sequence[str]) -> _Design:
@@ -179,34 +198,57 @@ def design(ld: LogData, base: Model, names: Sequence[str]) -> _Design:
     y = np.concatenate(rows_y)
     tidx = np.concatenate(rows_t)
     chan = np.concatenate(rows_c)
-    X, terms, touched, noise = {}, {}, {}, {}
     sg_gain = float(np.sqrt(np.sum(savgol_coeffs(ld.window, 2) ** 2)))
+
+    def column(x_by_ch):
+        """One regressor over all channels: whitened, filtered like the residual, and the
+        standard deviation of its own white noise (command jitter, estimator noise) after the
+        same filter: what of it is not signal."""
+        col, ncol = [], []
+        for ch in chans:
+            x = x_by_ch.get(ch)
+            if x is None:
+                col.append(np.zeros(n * CHANNELS[ch]))
+                ncol.append(np.zeros(n * CHANNELS[ch]))
+                continue
+            x = np.nan_to_num(np.asarray(x, dtype=float)) / ld.floor[ch]
+            sd = np.nan_to_num(robust_noise_sigma(x)) * (sg_gain if ch != "pixel" else 1.0)
+            if ch != "pixel":
+                x = ld.smooth(x)
+            col.append(x.T.reshape(-1))
+            ncol.append(np.repeat(sd, n))
+        return np.concatenate(col), np.concatenate(ncol)
+
+    D = _Design(y=y, X={}, terms={}, tidx=tidx, chan=chan, touched={}, noise={})
     for name in names:
-        regs = REGISTRY[name].regressors(ld.sig)
-        cols, ncols = [], []
-        for term, by_ch in regs.items():
-            col, ncol = [], []
-            for ch in chans:
-                x = by_ch.get(ch)
-                if x is None:
-                    col.append(np.zeros(n * CHANNELS[ch]))
-                    ncol.append(np.zeros(n * CHANNELS[ch]))
-                    continue
-                x = np.nan_to_num(np.asarray(x, dtype=float)) / ld.floor[ch]
-                # the regressor's own white noise (command jitter, estimator noise), after the
-                # same filter as the residual: what of it is not signal
-                s = np.nan_to_num(robust_noise_sigma(x)) * (sg_gain if ch != "pixel" else 1.0)
-                if ch != "pixel":
-                    x = ld.smooth(x)
-                col.append(x.T.reshape(-1))
-                ncol.append(np.repeat(s, n))
-            cols.append(np.concatenate(col))
-            ncols.append(np.concatenate(ncol))
-        X[name] = np.column_stack(cols)
-        noise[name] = np.column_stack(ncols)
-        terms[name] = list(regs)
-        touched[name] = np.any(X[name] != 0, axis=1)
-    return _Design(y=y, X=X, terms=terms, tidx=tidx, chan=chan, touched=touched, noise=noise)
+        cls = REGISTRY[name]
+        regs = cls.regressors(ld.sig)
+        free = [t for t in regs if t not in cls.fixed]
+        cols = [column(regs[t]) for t in free]
+        D.X[name] = np.column_stack([c for c, _ in cols]) if cols else np.zeros((len(y), 0))
+        D.noise[name] = np.column_stack([c for _, c in cols]) if cols else np.zeros((len(y), 0))
+        D.terms[name] = free
+        D.touched[name] = np.any(D.X[name] != 0, axis=1)
+        if cls.profile:
+            (pname, (lo, hi)), = cls.profile.items()
+
+            def make(val, cls=cls, pname=pname):
+                rg = cls.regressors(ld.sig, **{pname: float(val)})
+                out, nout = np.zeros(len(y)), np.zeros(len(y))
+                for t, c in cls.fixed.items():
+                    col, ncol = column(rg[t])
+                    out, nout = out + c * col, np.hypot(nout, c * ncol)
+                return out, nout
+
+            vals = np.geomspace(lo, hi, PROFILE_GRID)
+            cols = [make(v) for v in vals]
+            D.grid[name] = (vals, np.column_stack([c for c, _ in cols]),
+                            np.column_stack([c for _, c in cols]))
+            D.make[name] = make
+            D.value[name] = float(cls.typical.get(pname, np.sqrt(lo * hi)))
+            D.offset[name] = make(D.value[name])[0]
+            D.touched[name] = D.touched[name] | np.any(D.grid[name][1] != 0, axis=1)
+    return D
 
 
 def _lstsq(A: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -218,15 +260,25 @@ def _lstsq(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _stack(D: _Design, names: Sequence[str], rows: np.ndarray) -> np.ndarray:
+    k = int(rows.sum()) if rows.dtype == bool else len(rows)
     if not names:
-        return np.zeros((int(rows.sum()) if rows.dtype == bool else len(rows), 0))
-    return np.column_stack([D.X[n][rows] for n in names])
+        return np.zeros((k, 0))
+    return np.column_stack([np.zeros((k, 0))] + [D.X[n][rows] for n in names])
+
+
+def _target(D: _Design, names, rows: np.ndarray) -> np.ndarray:
+    """The residual less the fixed-coefficient columns of ``names`` (profiled effects)."""
+    b = D.y[rows]
+    for n in names:
+        if n in D.offset:
+            b = b - D.offset[n][rows]
+    return b
 
 
 def _sse(D: _Design, names, fit_rows, eval_rows) -> float:
     A = _stack(D, names, fit_rows)
-    beta = _lstsq(A, D.y[fit_rows])
-    r = D.y[eval_rows] - _stack(D, names, eval_rows) @ beta
+    beta = _lstsq(A, _target(D, names, fit_rows))
+    r = _target(D, names, eval_rows) - _stack(D, names, eval_rows) @ beta
     return float(np.sum(r ** 2))
 
 
@@ -234,20 +286,53 @@ def _cv_sse(D: _Design, names, train: np.ndarray, blocks: list[np.ndarray]) -> f
     return sum(_sse(D, names, train & ~b, train & b) for b in blocks)
 
 
+def _parabolic_min(x: np.ndarray, f: np.ndarray) -> float:
+    """The minimiser of ``f`` sampled on ``x`` (log-spaced), refined by a parabola through
+    the best grid point and its neighbours in ``log x``."""
+    i = int(np.argmin(f))
+    if i == 0 or i == len(x) - 1:
+        return float(x[i])
+    lx = np.log(x[i - 1:i + 2])
+    c = np.polyfit(lx, f[i - 1:i + 2], 2)
+    if c[0] <= 0:
+        return float(x[i])
+    return float(np.exp(np.clip(-c[1] / (2 * c[0]), lx[0], lx[2])))
+
+
+def _profile(D: _Design, nm: str, names, train, blocks) -> float:
+    """1-D search of ``nm``'s profile parameter on the cross-validated residual of
+    ``names`` (which contains ``nm``): grid, then parabolic refinement; sets the column and
+    the value; returns the cross-validated SSE there."""
+    vals, cols, _ = D.grid[nm]
+    f = np.empty(len(vals))
+    for g in range(len(vals)):
+        D.offset[nm] = cols[:, g]
+        f[g] = _cv_sse(D, names, train, blocks)
+    best = _parabolic_min(vals, f)
+    D.value[nm] = best
+    D.offset[nm] = D.make[nm](best)[0]
+    return min(_cv_sse(D, names, train, blocks), float(f.min()))
+
+
 def _split_coef(names, D: _Design, beta) -> dict[str, dict[str, float]]:
     out, i = {}, 0
     for n in names:
         k = len(D.terms[n])
         out[n] = dict(zip(D.terms[n], map(float, beta[i:i + k])))
+        if n in D.value:
+            (pname, _), = REGISTRY[n].profile.items()
+            out[n][pname] = float(D.value[n])
         i += k
     return out
 
 
 def _bootstrap(D: _Design, names, train, rng, n_boot=100, block_intervals=50):
-    """Moving-block bootstrap of the coefficients over time (blocks of ``block_intervals``)."""
+    """Moving-block bootstrap over time (blocks of ``block_intervals``): the standard
+    deviations of the linear coefficients, and of each profile parameter (searched again on
+    every resample, on its grid with parabolic refinement)."""
     t_train = np.unique(D.tidx[train])
     if not names or len(t_train) < 2 * block_intervals:
-        return {}
+        return {}, {}
     by_t = {}
     order = np.argsort(D.tidx, kind="stable")
     rows_sorted = order[train[order]]
@@ -257,13 +342,25 @@ def _bootstrap(D: _Design, names, train, rng, n_boot=100, block_intervals=50):
     for t, s, e in zip(t_train, starts, ends):
         by_t[t] = rows_sorted[s:e]
     nb = int(np.ceil(len(t_train) / block_intervals))
-    betas = []
+    prof = [n for n in names if n in D.grid]
+    betas, pvals = [], {n: [] for n in prof}
     for _ in range(n_boot):
         picks = rng.integers(0, len(t_train) - block_intervals + 1, nb)
         ts = np.concatenate([t_train[p:p + block_intervals] for p in picks])
         rows = np.concatenate([by_t[t] for t in ts])
-        betas.append(_lstsq(_stack(D, names, rows), D.y[rows]))
-    return np.std(np.array(betas), axis=0)
+        A = _stack(D, names, rows)
+        for n in prof:
+            vals, cols, _ = D.grid[n]
+            keep = D.offset[n]
+            f = np.empty(len(vals))
+            for g in range(len(vals)):
+                D.offset[n] = cols[:, g]
+                b = _target(D, names, rows)
+                f[g] = np.sum((b - A @ _lstsq(A, b)) ** 2)
+            D.offset[n] = keep
+            pvals[n].append(_parabolic_min(vals, f))
+        betas.append(_lstsq(A, _target(D, names, rows)))
+    return np.std(np.array(betas), axis=0), {n: float(np.std(v)) for n, v in pvals.items()}
 
 
 def _physical(D: _Design, selected, nm, train) -> bool:
@@ -271,7 +368,9 @@ def _physical(D: _Design, selected, nm, train) -> bool:
     nn = REGISTRY[nm].nonnegative
     if not nn:
         return True
-    beta = _lstsq(_stack(D, selected + [nm], train), D.y[train])
+    if not D.terms[nm]:
+        return True
+    beta = _lstsq(_stack(D, selected + [nm], train), _target(D, selected + [nm], train))
     c = dict(zip(D.terms[nm], beta[-len(D.terms[nm]):]))
     return any(c[k] > 0 for k in nn if k in c)
 
@@ -312,6 +411,8 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
     finite = np.isfinite(D.y)
     for nm in names:
         finite &= np.all(np.isfinite(D.X[nm]), axis=1)
+        if nm in D.grid:
+            finite &= np.all(np.isfinite(D.grid[nm][1]), axis=1)
     # outlier intervals (touch-down impacts, glitches): a residual beyond 10x the channel's
     # median absolute residual and beyond 10 noise floors is left out of fit and test alike
     out_t = np.zeros(n, dtype=bool)
@@ -343,7 +444,10 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
         for nm in names:
             if nm in selected or not _physical(D, selected, nm, train):
                 continue
-            cand[nm] = cur - _cv_sse(D, selected + [nm], train, blocks)
+            if nm in D.grid:        # a profile parameter: 1-D search, then its gain
+                cand[nm] = cur - _profile(D, nm, selected + [nm], train, blocks)
+            else:
+                cand[nm] = cur - _cv_sse(D, selected + [nm], train, blocks)
         if not cand:
             break
         best = max(cand, key=cand.get)
@@ -364,30 +468,43 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
         gains[best] = g
         rivals[best] = rv
         cur -= g
+        if best in D.grid:      # keep the value found beside what is selected
+            _profile(D, best, selected, train, blocks)
+    # profile parameters searched once more beside everything selected
+    for nm in selected:
+        if nm in D.grid:
+            _profile(D, nm, selected, train, blocks)
 
     # ---- coefficients, bootstrap, t-test -------------------------------------------------
     rng = np.random.default_rng(seed)
 
     def fit(sel):
-        beta = _lstsq(_stack(D, sel, train), D.y[train])
+        beta = _lstsq(_stack(D, sel, train), _target(D, sel, train))
         return beta, _split_coef(sel, D, beta)
 
     beta, coefs = fit(selected)
-    std_all = _bootstrap(D, selected, train, rng)
+    std_all, std_prof = _bootstrap(D, selected, train, rng)
     weak = []
     i = 0
     for nm in selected:
         k = len(D.terms[nm])
         tstat = np.abs(beta[i:i + k]) / np.maximum(std_all[i:i + k], 1e-300) \
             if len(std_all) else np.full(k, np.inf)
+        if nm in std_prof:
+            tstat = np.append(tstat, D.value[nm] / max(std_prof[nm], 1e-300))
         if np.max(tstat) < min_t:
             weak.append(nm)
         i += k
     if weak:
         selected = [s for s in selected if s not in weak]
         beta, coefs = fit(selected)
-        std_all = _bootstrap(D, selected, train, rng)
+        std_all, std_prof = _bootstrap(D, selected, train, rng)
     stds = _split_coef(selected, D, std_all) if len(std_all) else {}
+    for nm, sd in std_prof.items():
+        (pname, _), = REGISTRY[nm].profile.items()
+        stds.setdefault(nm, {})
+        stds[nm] = {k: v for k, v in stds[nm].items() if k != pname}
+        stds[nm][pname] = sd
 
     # ---- held-out shares -------------------------------------------------------------------
     # explained_fraction of an effect: the drop of the held-out residual power, in the
@@ -413,6 +530,11 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
     for nm in names:
         typ = np.array([REGISTRY[nm].typical.get(tm, 0.0) for tm in D.terms[nm]])
         c = D.X[nm][train] @ typ
+        nvar = (D.noise[nm][train] ** 2) @ (typ ** 2)
+        if nm in D.make:        # the fixed-coefficient column at a typical value
+            (pname, _), = REGISTRY[nm].profile.items()
+            col, ncol = D.make[nm](REGISTRY[nm].typical[pname])
+            c, nvar = c + col[train], nvar + ncol[train] ** 2
         A_oth = _stack(D, [o for o in names if o != nm and o not in REGISTRY[nm].implies
                            and nm not in REGISTRY[o].implies], train)
         if A_oth.shape[1]:
@@ -420,7 +542,6 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
         touch = D.touched[nm][train]
         # only what stands above the regressor's own noise excites the effect (a smooth path
         # has command jitter, not thrust-rate content, in its motor-lag regressor)
-        nvar = (D.noise[nm][train] ** 2) @ (typ ** 2)
         excitation[nm] = float(np.sqrt(max(np.mean(c[touch] ** 2) - np.mean(nvar[touch]),
                                            0.0))) if touch.any() else 0.0
 

@@ -76,10 +76,14 @@ class FittedEffect:
         return REGISTRY[self.name]
 
     def contribution(self, sig: Signals) -> dict[str, np.ndarray]:
-        """What the effect adds in each channel, ``sum_c coef_c * regressor_c``."""
+        """What the effect adds in each channel, ``sum_c coef_c * regressor_c`` (profile
+        parameters, such as a motor lag's ``tau_s``, go into the regressors; fixed terms keep
+        their fixed coefficient)."""
         out: dict[str, np.ndarray] = {}
-        for term, chans in self.cls.regressors(sig).items():
-            c = self.coef.get(term, 0.0)
+        cls = self.cls
+        prof = {k: self.coef[k] for k in cls.profile if k in self.coef}
+        for term, chans in cls.regressors(sig, **prof).items():
+            c = cls.fixed[term] if term in cls.fixed else self.coef.get(term, 0.0)
             for ch, x in chans.items():
                 out[ch] = out.get(ch, 0.0) + c * np.nan_to_num(x)
         return out

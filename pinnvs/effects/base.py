@@ -110,6 +110,12 @@ class Effect:
     nonnegative: ClassVar[tuple[str, ...]] = ()
     #: other catalog effects that this one produces as a by-product (wind acts through drag).
     implies: ClassVar[tuple[str, ...]] = ()
+    #: profile parameters -> (low, high) search range: parameters that enter the regressors
+    #: nonlinearly (``regressors(sig, **profile)``), found by a 1-D search in diagnosis
+    #: (motor lag's time constant); empty for a linear-in-parameters effect.
+    profile: ClassVar[dict[str, tuple[float, float]]] = {}
+    #: regressor terms whose coefficient is fixed (not fitted), with their value.
+    fixed: ClassVar[dict[str, float]] = {}
 
     # -- injection -------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator) -> None:

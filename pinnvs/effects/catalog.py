@@ -37,7 +37,7 @@ __all__ = ["LinearDrag", "QuadraticDrag", "PolynomialDrag", "Wind", "GroundEffec
            "MotorLag", "ThrustScale", "PropellerAsymmetry", "PropellerElasticity",
            "TorqueBias", "VerticalForce", "GaussianDisturbance", "CameraFocal", "CameraTilt",
            "PrincipalPoint", "PixelNoise", "PixelLatency", "rotation_xyz",
-           "ground_effect_thrust_ratio"]
+           "ground_effect_thrust_ratio", "lagged_mean_command"]
 
 _P_XY = np.diag([1.0, 1.0, 0.0])
 _P_Z = np.diag([0.0, 0.0, 1.0])
@@ -269,6 +269,36 @@ class GroundEffect(Effect):
 # =========================================================================================
 # actuators
 # =========================================================================================
+def lagged_mean_command(t_s: np.ndarray, cmd: np.ndarray, tau_s: float) -> np.ndarray:
+    """Mean produced value over each log interval of a first-order lag of a held command.
+
+    The command ``cmd[k]`` is held (zero-order hold) over ``[t_k, t_{k+1}]`` and the actuator
+    obeys ``tau df/dt = cmd - f`` (``f = cmd[0]`` at the start: a flight in progress at
+    rest). Exactly, with ``a_k = exp(-dt_k / tau)``,
+    ``f_{k+1} = cmd_k + (f_k - cmd_k) a_k`` and the interval's mean
+    ``cmd_k + (f_k - cmd_k) (tau / dt_k) (1 - a_k)``. ``cmd`` is (N,) or (N, m); ``t_s``
+    (N + 1,) or (N,) (the last step then repeats). The same recursion, per physics step, is
+    :meth:`MotorLag.actuate`.
+    """
+    cmd = np.asarray(cmd, dtype=float)
+    squeeze = cmd.ndim == 1
+    c = cmd[:, None] if squeeze else cmd
+    n = len(c)
+    dt = np.diff(np.asarray(t_s, dtype=float))
+    if len(dt) == n - 1:
+        dt = np.append(dt, dt[-1] if len(dt) else 1.0)
+    dt = dt[:n]
+    a = np.exp(-dt / tau_s)
+    mean_gain = (tau_s / dt) * (1.0 - a)
+    f = c[0].copy()
+    out = np.empty_like(c)
+    for k in range(n):
+        d = f - c[k]
+        out[k] = c[k] + d * mean_gain[k]
+        f = c[k] + d * a[k]
+    return out[:, 0] if squeeze else out
+
+
 @register
 @dataclass
 class MotorLag(Effect):
@@ -276,18 +306,23 @@ class MotorLag(Effect):
 
     ``tau df_i/dt = f_i,cmd - f_i`` with the time constant ``tau`` [s] (20-80 ms for
     10-inch propellers). Exactly discretised per physics step,
-    ``f_i <- f_i + (f_cmd - f_i)(1 - exp(-dt / tau))``. To first order in ``tau`` the
-    produced thrust and moments are the commanded ones minus ``tau`` times their rate, so the
-    fit's regressors are ``-R e3 dT/dt / m`` and ``-J^-1 dM/dt``, coefficient ``tau``.
-    A smooth path barely excites it.
+    ``f_i <- f_i + (f_cmd - f_i)(1 - exp(-dt / tau))``. Collective thrust and moments are
+    fixed linear combinations of the rotor thrusts, so they lag alike. The fit uses the same
+    exact recursion on the log's held commands (:func:`lagged_mean_command`): the regressor
+    is *produced minus commanded*, ``R e3 (T_lag - T) / m`` and ``J^-1 (M_lag - M)``, with
+    the fixed coefficient 1, and ``tau`` is the *profile parameter* that a 1-D search
+    finds (see :mod:`pinnvs.diagnose.explain`). A smooth path barely excites it.
     """
 
     tau_s: float = 0.05
     name: ClassVar[str] = "motor_lag"
-    nonnegative: ClassVar[tuple[str, ...]] = ("tau_s",)
+    nonnegative: ClassVar[tuple[str, ...]] = ()
     channel: ClassVar[str] = "actuator"
     typical: ClassVar[dict[str, float]] = {"tau_s": 0.03}
     coef_units: ClassVar[dict[str, str]] = {"tau_s": "s"}
+    #: profile parameter -> search range [s]; the regressor's coefficient is fixed (1).
+    profile: ClassVar[dict[str, tuple[float, float]]] = {"tau_s": (0.004, 0.3)}
+    fixed: ClassVar[dict[str, float]] = {"produced_minus_commanded": 1.0}
     excited_by: ClassVar[str] = "a flight with fast thrust and moment changes (steps of the " \
                                 "set point, aggressive landing, attitude doublets)"
 
@@ -300,14 +335,21 @@ class MotorLag(Effect):
         return thrust_prev_N + (thrust_cmd_N - thrust_prev_N) * a
 
     @classmethod
-    def regressors(cls, sig):
-        return {"tau_s": {"accel_world": -sig.thrust_dir_world
-                          * (sig.thrust_rate / sig.mass_kg)[:, None],
-                          "alpha_body": -sig.body_alpha(sig.moments_rate)}}
+    def regressors(cls, sig, tau_s: float | None = None):
+        tau = float(cls.typical["tau_s"] if tau_s is None else tau_s)
+        if tau <= 0:
+            raise ValueError(f"motor_lag: tau_s [s] must be > 0, got {tau}")
+        root, idx = sig.history()
+        cmd = np.column_stack([root.thrust_N, root.moments_body])
+        t_edges = np.append(root.t - 0.5 * root.dt, root.t[-1] + 0.5 * root.dt[-1])
+        d = (lagged_mean_command(t_edges, cmd, tau) - cmd)[idx]
+        return {"produced_minus_commanded": {
+            "accel_world": sig.thrust_dir_world * (d[:, 0] / sig.mass_kg)[:, None],
+            "alpha_body": sig.body_alpha(d[:, 1:])}}
 
     @classmethod
     def from_fit(cls, coef, fitted=None):
-        return cls(tau_s=max(coef.get("tau_s", 0.0), 1e-4))
+        return cls(tau_s=max(coef.get("tau_s", cls.typical["tau_s"]), 1e-4))
 
 
 @register

@@ -83,6 +83,10 @@ class Signals:
     p_cam_m: np.ndarray | None = None
     f_px: float | None = None
     pixel_ok: np.ndarray | None = field(default=None)
+    #: the full, time-ordered signals this one is a subset of, and its rows there (set by
+    #: :meth:`subset`: effects with a memory, such as a motor lag, filter the full history)
+    root: "Signals | None" = field(default=None, repr=False)
+    root_index: np.ndarray | None = field(default=None, repr=False)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -123,10 +127,19 @@ class Signals:
     def world_to_body(self, x_world: np.ndarray) -> np.ndarray:
         return np.einsum("nji,nj->ni", self.R_wb, x_world)
 
+    def history(self) -> tuple["Signals", np.ndarray]:
+        """The time-ordered signals these rows come from, and their indices there."""
+        if self.root is None:
+            return self, np.arange(len(self))
+        return self.root, self.root_index
+
     def subset(self, idx: np.ndarray) -> "Signals":
-        """The rows ``idx`` (an index or boolean array)."""
+        """The rows ``idx`` (an index or boolean array); :meth:`history` keeps the whole."""
+        root, ridx = self.history()
         kw = {}
         for name, val in self.__dict__.items():
+            if name in ("root", "root_index"):
+                continue
             kw[name] = val[idx] if isinstance(val, np.ndarray) and val.ndim >= 1 \
                 and name != "inertia_kgm2" else val
-        return Signals(**kw)
+        return Signals(**kw, root=root, root_index=ridx[idx])

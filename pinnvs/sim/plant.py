@@ -177,6 +177,7 @@ class Plant:
         self._fmax = float(params.max_rotor_thrust_N)
         self._renderer = None
         self._A_inv = np.linalg.inv(allocation_matrix(params)).tolist()
+        self._agv_cache: tuple[float, tuple] | None = None   # (t, trajectory.state(t))
         #: how often the AGV (a mocap body) is moved along its path while the vehicle is high
         #: (it is moved every step when contacts are on, and before every rendered frame) [s]
         self.agv_update_s = 0.02
@@ -195,6 +196,7 @@ class Plant:
         """Start a flight: pose, velocity, zero body rate, rotors at hover thrust, t = 0."""
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
+        self._agv_cache = None
         self.rng = np.random.default_rng(self.seed)
         # the estimator's noise has its own stream: switching it on leaves the effects' draws
         self._est_rng = np.random.default_rng([int(self.seed), 0x45535449])
@@ -230,10 +232,20 @@ class Plant:
         """Simulation time [s]."""
         return float(self.data.time)
 
+    def _agv_path_state(self, t: float) -> tuple[float, float, float, float, float]:
+        """``agv_trajectory.state(t)``, remembered for the last ``t`` (the AGV is asked for
+        its state up to three times per outer tick at the same time)."""
+        c = self._agv_cache
+        if c is not None and c[0] == t:
+            return c[1]
+        st = self.agv_trajectory.state(t)
+        self._agv_cache = (t, st)
+        return st
+
     def _move_agv(self, t: float) -> None:
         if self.agv_trajectory is None:
             return
-        x, y, _, _, yaw = self.agv_trajectory.state(t)
+        x, y, _, _, yaw = self._agv_path_state(t)
         self.data.mocap_pos[self._agv_mocap] = (x, y, 0.0)
         self.data.mocap_quat[self._agv_mocap] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
         self._agv_t = t
@@ -242,7 +254,7 @@ class Plant:
         """Collisions only matter near the ground or the AGV: skip the collision pipeline
         while the feet are more than ``contact_margin_m`` above the AGV's top (same physics,
         less work: nothing can touch up there)."""
-        high = self.data.qpos[2] - self.geometry.leg_drop_m > self._contact_ceiling_m
+        high = float(self.data.qpos[2]) - self.geometry.leg_drop_m > self._contact_ceiling_m
         if high != self._contacts_off:
             self._contacts_off = high
             if high:
@@ -272,9 +284,11 @@ class Plant:
             raise ValueError(f"non-finite command: thrust {thrust_N!r} N, moments "
                              f"({mx!r}, {my!r}, {mz!r}) N m")
         self.thrust_cmd_N = thrust_N
-        a = self._A_inv
-        f_cmd = [a[i][0] * thrust_N + a[i][1] * mx + a[i][2] * my + a[i][3] * mz
-                 for i in range(4)]
+        a0, a1, a2, a3 = self._A_inv   # mix: f = A^-1 [T, M_x, M_y, M_z]
+        f_cmd = [a0[0] * thrust_N + a0[1] * mx + a0[2] * my + a0[3] * mz,
+                 a1[0] * thrust_N + a1[1] * mx + a1[2] * my + a1[3] * mz,
+                 a2[0] * thrust_N + a2[1] * mx + a2[2] * my + a2[3] * mz,
+                 a3[0] * thrust_N + a3[1] * mx + a3[2] * my + a3[3] * mz]
         m, d = self.model, self.data
         if not self._wrench_fx and not self._actuate_fx:
             fmax = self._fmax
@@ -380,7 +394,7 @@ class Plant:
                     q = qn
             if math.isfinite(r):
                 r += float(g.normal(0.0, en.sigma_range_m))
-        q /= np.linalg.norm(q)
+        q /= math.sqrt(q.dot(q))   # = np.linalg.norm(q), bit for bit, without its overhead
         if q[0] < 0:
             q = -q
         return Measurement(t=float(d.time), p_world=p, v_world=v, q_wb=q, w_body=w, range_m=r)
@@ -391,7 +405,7 @@ class Plant:
         top = self.geometry.agv_top_m
         if self.agv_trajectory is None:
             return np.array([0.0, 0.0, top]), np.zeros(2), 0.0
-        x, y, vx, vy, yaw = self.agv_trajectory.state(self.t)
+        x, y, vx, vy, yaw = self._agv_path_state(self.t)
         return np.array([x, y, top]), np.array([vx, vy]), yaw
 
     def marker_corners_world(self) -> np.ndarray:

@@ -113,12 +113,84 @@ class ProjectedCamera(_Camera):
         R_wc, p_wc = p.camera_pose_world()
         return project_points_px(p.marker_corners_world(), R_wc, p_wc, p.camera_truth.f_px)
 
+    def __init__(self, plant: Plant):
+        super().__init__(plant)
+        self._corners_m = [tuple(float(x) for x in c) for c in plant.marker_corners_m]
+        self._cam_truth = None     # the true camera the float constants below belong to
+        self._cam_f: tuple = ()
+
+    def _camera_floats(self) -> tuple:
+        """``(R_body_cam as 9 floats, t_body_cam_m as 3 floats, f_px)`` of the true camera
+        (recomputed when the plant's :attr:`~Plant.camera_truth` changes: a reset)."""
+        cam = self.plant.camera_truth
+        if cam is not self._cam_truth:
+            self._cam_truth = cam
+            self._cam_f = (tuple(np.asarray(cam.R_body_cam, dtype=float).ravel().tolist()),
+                           tuple(np.asarray(cam.t_body_cam_m, dtype=float).tolist()),
+                           float(cam.f_px))
+        return self._cam_f
+
+    def true_pixels_f(self) -> tuple[list[float], list[float]]:
+        """:meth:`true_pixels` in plain floats (the closed loop's fast path, ~5x faster at
+        this size than the arrays): ``(uv_px [u0, v0, u1, v1, ...] (8), Z_c (4) [m])``.
+
+        The same relations as :func:`project_points_px` with :meth:`Plant.camera_pose_world`
+        and :meth:`Plant.marker_corners_world`: ``R_wc = R_wb R_bc``, ``p_wc = p + R_wb t_bc``,
+        ``X_c = R_wc^T (P - p_wc)``, ``u = f X_c / Z_c``, ``v = f Y_c / Z_c``
+        (``tests/test_sim_vision.py`` checks the two agree); NaN pixels behind the camera.
+        """
+        p = self.plant
+        (b00, b01, b02, b10, b11, b12, b20, b21, b22), (tx, ty, tz), f = self._camera_floats()
+        x, y, z, w, i, j, k = p.data.qpos[0:7].tolist()
+        # R_world_body of the unit quaternion (w, i, j, k), as mju_quat2Mat
+        r00, r01, r02 = w * w + i * i - j * j - k * k, 2 * (i * j - w * k), 2 * (i * k + w * j)
+        r10, r11, r12 = 2 * (i * j + w * k), w * w - i * i + j * j - k * k, 2 * (j * k - w * i)
+        r20, r21, r22 = 2 * (i * k - w * j), 2 * (j * k + w * i), w * w - i * i - j * j + k * k
+        # camera position p_wc = p + R_wb t_bc and rotation R_wc = R_wb R_bc
+        cx = x + r00 * tx + r01 * ty + r02 * tz
+        cy = y + r10 * tx + r11 * ty + r12 * tz
+        cz = z + r20 * tx + r21 * ty + r22 * tz
+        c00, c01, c02 = (r00 * b00 + r01 * b10 + r02 * b20, r00 * b01 + r01 * b11 + r02 * b21,
+                         r00 * b02 + r01 * b12 + r02 * b22)
+        c10, c11, c12 = (r10 * b00 + r11 * b10 + r12 * b20, r10 * b01 + r11 * b11 + r12 * b21,
+                         r10 * b02 + r11 * b12 + r12 * b22)
+        c20, c21, c22 = (r20 * b00 + r21 * b10 + r22 * b20, r20 * b01 + r21 * b11 + r22 * b21,
+                         r20 * b02 + r21 * b12 + r22 * b22)
+        # the marker's corners in the world: centre + R_z(yaw) corner
+        if p.agv_trajectory is None:
+            mx, my, yaw = 0.0, 0.0, 0.0
+        else:
+            mx, my, _, _, yaw = p._agv_path_state(float(p.data.time))
+        mz = p.geometry.agv_top_m
+        cyaw, syaw = math.cos(yaw), math.sin(yaw)
+        uv: list[float] = []
+        Zs: list[float] = []
+        for ax, ay, az in self._corners_m:
+            dx = mx + cyaw * ax - syaw * ay - cx
+            dy = my + syaw * ax + cyaw * ay - cy
+            dz = mz + az - cz
+            Xc = c00 * dx + c10 * dy + c20 * dz
+            Yc = c01 * dx + c11 * dy + c21 * dz
+            Zc = c02 * dx + c12 * dy + c22 * dz
+            Zs.append(Zc)
+            if Zc > 0.0:
+                uv += (f * Xc / Zc, f * Yc / Zc)
+            else:
+                uv += (math.nan, math.nan)
+        return uv, Zs
+
     def observe(self) -> CameraFrame:
-        uv, Z = self.true_pixels()
-        u, v = uv.T.tolist()
+        uv, Z = self.true_pixels_f()
         hw, hh = 0.5 * self.width_px, 0.5 * self.height_px
-        inside = Z.min() > 0.0 and all(-hw < x < hw for x in u) and all(-hh < y < hh for y in v)
-        return self._finish(self.plant.t, uv if inside else None)
+        inside = (min(Z) > 0.0 and all(-hw < u < hw for u in uv[0::2])
+                  and all(-hh < v < hh for v in uv[1::2]))
+        t = float(self.plant.data.time)
+        if not inside:
+            return self._finish(t, None)
+        uv_px = np.array(uv).reshape(4, 2)
+        if not self._pixel_fx:    # inside the image: finite, nothing to corrupt
+            return CameraFrame(t, uv_px, True)
+        return self._finish(t, uv_px)
 
 
 class RenderedCamera(_Camera):
