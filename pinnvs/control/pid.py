@@ -56,7 +56,8 @@ def thrust_attitude_from_acceleration(a_des_world, yaw_des_rad: float, R_world_b
     sink), clipped at zero; with the body at the setpoint it equals ``|u|``.
     """
     g, m = params.g_mps2, params.mass_kg
-    ax, ay, az = (float(v) for v in a_des_world)
+    ax, ay, az = a_des_world
+    ax, ay, az = float(ax), float(ay), float(az)
     Fx, Fy, Fz = m * ax, m * ay, m * (az + g)
     Fz = max(Fz, 0.1 * m * g)
     horiz = math.hypot(Fx, Fy)
@@ -67,8 +68,8 @@ def thrust_attitude_from_acceleration(a_des_world, yaw_des_rad: float, R_world_b
     q_des = np.empty(4)
     # Z-Y-X Euler -> quaternion (equal to pinnvs.frames.euler_to_quat; 25x faster)
     mujoco.mju_euler2Quat(q_des, np.array([phi_d, theta_d, float(yaw_des_rad)]), "XYZ")
-    R = np.asarray(R_world_body)
-    thrust = max(0.0, Fx * float(R[0, 2]) + Fy * float(R[1, 2]) + Fz * float(R[2, 2]))
+    (_, _, r02), (_, _, r12), (_, _, r22) = np.asarray(R_world_body, dtype=float).tolist()
+    thrust = max(0.0, Fx * r02 + Fy * r12 + Fz * r22)
     return thrust, q_des
 
 
@@ -219,11 +220,16 @@ class ImagePID(Controller):
         return p, R
 
     def _update_target(self, obs: Observation) -> None:
-        g = self.gains
+        # the alpha-beta filter on 2-vectors, in floats (numpy's overhead dominates at this
+        # size); the estimate is kept as arrays (:attr:`_pt`, :attr:`_vt`) for subclasses
+        g, dt = self.gains, self.dt
         if self._pt is not None:
-            self._pt = self._pt + self._vt * self.dt
+            ptx, pty = float(self._pt[0]), float(self._pt[1])
+            vtx, vty = float(self._vt[0]), float(self._vt[1])
+            ptx, pty = ptx + vtx * dt, pty + vty * dt
             if obs.t - self._last_seen > g.coast_s:
-                self._vt *= 0.9
+                vtx, vty = vtx * 0.9, vty * 0.9
+            self._pt, self._vt = np.array([ptx, pty]), np.array([vtx, vty])
         fresh = obs.visible and obs.image_t > self._image_t
         if not fresh:
             return
@@ -235,18 +241,18 @@ class ImagePID(Controller):
         # the marker's centre: vehicle + R t_body_cam + the camera-relative offset [m]
         tx, ty, tz = np.asarray(obs.t_body_cam_m, dtype=float).tolist()
         (r00, r01, r02), (r10, r11, r12), _ = R_img.tolist()
-        px, py = float(p_img[0]), float(p_img[1])
-        meas = np.array([px + (r00 * tx + r01 * ty + r02 * tz) + rx,
-                         py + (r10 * tx + r11 * ty + r12 * tz) + ry])
+        mx = float(p_img[0]) + (r00 * tx + r01 * ty + r02 * tz) + rx
+        my = float(p_img[1]) + (r10 * tx + r11 * ty + r12 * tz) + ry
         self._last_seen = obs.t
         if self._pt is None:
-            self._pt = meas
+            self._pt = np.array([mx, my])
             return
         # the frame is (obs.t - image_t) old: the filter compares it with its estimate then
         age = max(0.0, obs.t - obs.image_t + self.image_delay_s)
-        r = meas - (self._pt - self._vt * age)
-        self._pt = self._pt + g.alpha * r
-        self._vt = self._vt + (g.beta / self.dt) * r
+        ex, ey = mx - (ptx - vtx * age), my - (pty - vty * age)
+        kv = g.beta / dt
+        self._pt = np.array([ptx + g.alpha * ex, pty + g.alpha * ey])
+        self._vt = np.array([vtx + kv * ex, vty + kv * ey])
 
     def update(self, obs: Observation) -> Command:
         g, prm, dt = self.gains, obs.params, self.dt
@@ -270,8 +276,8 @@ class ImagePID(Controller):
         if self._pt is None:   # never seen: hold position
             ex = ey = vtx = vty = 0.0
         else:
-            ptx, pty = (float(c) for c in self._pt)
-            vtx, vty = (float(c) for c in self._vt)
+            pt, vt = self._pt, self._vt
+            ptx, pty, vtx, vty = float(pt[0]), float(pt[1]), float(vt[0]), float(vt[1])
             ex, ey = ptx - px, pty - py
         seen = self._lost_s <= g.coast_s
         ix, iy = self._int_xy
@@ -285,7 +291,8 @@ class ImagePID(Controller):
             self._int_xy = (min(max(ix + ex * dt, -lim), lim), min(max(iy + ey * dt, -lim), lim))
         # vertical: hold the altitude (climb while searching), or descend once centred
         vz_ref = 0.0
-        if self.searching and self.task == "track":
+        searching = self.searching
+        if searching and self.task == "track":
             if self._search_dz < g.search_climb_max_m:
                 vz_ref = g.search_climb_mps
                 self._search_dz += vz_ref * dt
@@ -313,4 +320,4 @@ class ImagePID(Controller):
         return Command(thrust_N=thrust, q_des_wb=q_des,
                        info={"e_xy": np.array([ex, ey]),
                              "target_xy": None if self._pt is None else self._pt,
-                             "searching": self.searching})
+                             "searching": searching})

@@ -17,7 +17,7 @@ import pandas as pd
 from ..effects.signals import CHANNELS, Signals
 from ..frames import quat_multiply, quat_normalize, quat_to_rotmat
 from ..logs import FlightLog
-from .data import LogData
+from .data import UNSMOOTHED, LogData
 from .models import Model
 
 __all__ = ["residuals", "rms", "error_by_phase", "error_by_regime", "rollout_errors",
@@ -33,7 +33,7 @@ def residuals(ld: LogData, model: Model, whiten: bool = False, smooth: bool = Tr
         if ch not in pred:
             continue
         r = meas - pred[ch]
-        if smooth and ch != "pixel":
+        if smooth and ch not in UNSMOOTHED:
             r = ld.smooth(r)
         if whiten:
             r = r / ld.floor[ch]

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import savgol_coeffs, savgol_filter
 
+from ..effects.image_motion import (marker_centre_px, measured_feature_accel,
+                                    target_yaw_rate, window_ok)
 from ..effects.signals import CHANNELS, Signals
 from ..frames import R_BODY_CAM_NOMINAL, quat_normalize, quat_to_rotmat
 from ..logs import FlightLog, LogError
@@ -36,9 +38,14 @@ from ..params import TABLE_I
 
 #: resolution floors: below these a residual is not called a model failure, however exact
 #: the data (a simulator's log can be noise-free; no real model is right to 1e-6 m/s^2).
-RESOLUTION = {"accel_world": 0.005, "alpha_body": 0.005, "pixel": 0.1}
+RESOLUTION = {"accel_world": 0.005, "alpha_body": 0.005, "pixel": 0.1, "pixel_accel": 1.0}
 
-__all__ = ["RESOLUTION", "LogData", "prepare", "smoothing_window", "robust_noise_sigma", "smooth"]
+#: channels whose residual is not smoothed again: the marker-centre pixel (a position, compared
+#: sample by sample) and the corner accelerations (already a Savitzky-Golay derivative, their
+#: prediction built from the same filter's outputs)
+UNSMOOTHED = ("pixel", "pixel_accel")
+
+__all__ = ["RESOLUTION", "UNSMOOTHED", "LogData", "prepare", "smoothing_window", "robust_noise_sigma", "smooth"]
 
 
 @dataclass
@@ -149,17 +156,20 @@ def prepare(log: FlightLog, smooth_s: float = 0.4) -> LogData:
     floor = {c: sigma[c] * gain for c in sigma}
     # image channel: the marker centre against the nominal projection of the target
     if log.has_image and log.has_target:
-        uv = log.pixels[:-1].mean(axis=1)                          # (N, 2) [px]
-        tgt = log.col("tx", "ty", "tz")[:-1]
-        Rk = quat_to_rotmat(q[:-1])
+        corners = log.pixels                                       # (N+1, 4, 2) [px]
+        uv = marker_centre_px(corners[:-1])                        # (N, 2) [px]
+        tgt = log.col("tx", "ty", "tz")
+        Rk = quat_to_rotmat(q)
         R_bc = np.asarray(meta.get("R_body_cam", R_BODY_CAM_NOMINAL), dtype=float)
         t_bc = np.asarray(meta.get("t_body_cam", meta.get("t_body_cam_m", [0.0, 0.0, 0.0])),
                           dtype=float)
-        rel_body = np.einsum("nji,nj->ni", Rk, tgt - p[:-1]) - t_bc
+        rel_body = np.einsum("nji,nj->ni", Rk[:-1], tgt[:-1] - p[:-1]) - t_bc
         p_cam = rel_body @ R_bc                                     # R_bc^T rel
-        ok = np.all(np.isfinite(uv), axis=1) & (p_cam[:, 2] > 0.1)
+        vis = np.ones(len(t), dtype=bool)
         if "visible" in log.data.columns:
-            ok &= log.col("visible")[:-1] == 1
+            vis = log.col("visible") == 1
+        vis &= np.all(np.isfinite(corners.reshape(len(t), 8)), axis=1)
+        ok = np.all(np.isfinite(uv), axis=1) & (p_cam[:, 2] > 0.1) & vis[:-1]
         sig.uv_meas_px = np.where(ok[:, None], uv, np.nan)
         sig.p_cam_m = np.where(ok[:, None], p_cam, np.array([0.0, 0.0, 1.0]))
         sig.f_px = float(meta["f"])
@@ -172,6 +182,27 @@ def prepare(log: FlightLog, smooth_s: float = 0.4) -> LogData:
         s_px = robust_noise_sigma(r_px[ok]) if ok.sum() > 10 else np.full(2, np.nan)
         floor["pixel"] = np.nan_to_num(s_px, nan=1.0)
         sigma["pixel"] = s_px
+        # image-feature accelerations (pinnvs.effects.image_motion): at the rows t_k
+        tv = np.column_stack([log.col("tvx", "tvy"), np.zeros(len(t))])
+        ok_raw = vis[:-1]
+        sig.uv_corners_px = np.where(ok_raw[:, None, None], corners[:-1], np.nan)
+        sig.img_ok_raw = ok_raw
+        sig.img_R_wb, sig.img_w_body = Rk[:-1], w[:-1]
+        sig.img_v_world, sig.img_p_world = v[:-1], p[:-1]
+        sig.target_p_world, sig.target_v_world = tgt[:-1], tv[:-1]
+        sig.target_yaw_rate = target_yaw_rate(tv[:-1, :2], dt_med)
+        sig.R_body_cam, sig.t_body_cam_m, sig.img_window = R_bc, t_bc, window
+        if window_ok(ok_raw, window).sum() > 10:
+            meas["pixel_accel"] = measured_feature_accel(sig.uv_corners_px, ok_raw, window,
+                                                         dt_med)
+            # noise of the corners (second differences of the raw pixels, u and v apart)
+            # through the Savitzky-Golay second derivative
+            c_ok = corners[:-1][ok_raw]
+            s_c = np.array([np.nanmedian(robust_noise_sigma(c_ok[:, :, j])) for j in (0, 1)])
+            h2 = savgol_coeffs(window, 2, deriv=2, delta=dt_med, use="dot")
+            floor["pixel_accel"] = np.tile(np.nan_to_num(s_c, nan=1.0), 4) \
+                * float(np.sqrt(np.sum(h2 ** 2)))
+            sigma["pixel_accel"] = np.tile(s_c, 4)
     floor = {c: np.maximum(np.nan_to_num(f, nan=RESOLUTION[c]), RESOLUTION[c])
              for c, f in floor.items()}
     return LogData(sig=sig, meas=meas, window=window, floor=floor, sigma_meas=sigma)

@@ -63,7 +63,7 @@ from ..effects.base import REGISTRY, Effect
 from ..effects.signals import CHANNEL_UNITS, CHANNELS
 from ..logs import FlightLog
 from .compare import residuals, rms
-from .data import LogData, prepare, robust_noise_sigma
+from .data import UNSMOOTHED, LogData, prepare, robust_noise_sigma
 from .models import AugmentedModel, FittedEffect, Model, NominalModel
 
 __all__ = ["DEFAULT_LIBRARY", "Finding", "Diagnosis", "diagnose", "design"]
@@ -90,6 +90,8 @@ class Finding:
     excitation: float = float("nan")  #: RMS change of a typical magnitude [noise floors]
     ambiguous_with: list[str] = field(default_factory=list)
     message: str = ""
+    #: parameters the flight cannot determine (left out of the fit and of ``params``)
+    undetermined: list[str] = field(default_factory=list)
 
     @property
     def significant(self) -> bool:
@@ -111,6 +113,8 @@ class Diagnosis:
     n_test: int
     data: LogData
     split_index: int
+    #: the held-out intervals the errors before/after are measured on (outliers left out)
+    test_rows: np.ndarray | None = None
 
     @property
     def significant(self) -> list[Finding]:
@@ -130,6 +134,7 @@ class Diagnosis:
                              "params": {k: float(v) for k, v in f.params.items()},
                              "std": {k: float(v) for k, v in f.std.items()},
                              "ambiguous_with": list(f.ambiguous_with),
+                             "undetermined": list(f.undetermined),
                              "message": f.message} for f in self.findings],
                 "error_before": dict(self.error_before), "error_after": dict(self.error_after),
                 "noise_floor": self.noise_floor, "n_fit": self.n_fit, "n_test": self.n_test}
@@ -149,15 +154,18 @@ class Diagnosis:
         lines.append(f"  rotational [rad/s^2]      {eb['rotational']:9.4f}  {ea['rotational']:9.4f}")
         if "pixel" in eb:
             lines.append(f"  pixel [px]                {eb['pixel']:9.4f}  {ea['pixel']:9.4f}")
+        if "pixel_accel" in eb:
+            lines.append(f"  corner accel [px/s^2]     {eb['pixel_accel']:9.4f}  "
+                         f"{ea['pixel_accel']:9.4f}")
         return "\n".join(lines)
 
 
 # -------------------------------------------------------------------------------------------
 def _available(cls: type[Effect], ld: LogData) -> str | None:
     if "image" in cls.requires or "target" in cls.requires:
-        if "pixel" not in ld.meas:
+        if "pixel" not in ld.meas and "pixel_accel" not in ld.meas:
             return "the log has no image and target columns"
-        if not ld.sig.has_pixels:
+        if not (ld.sig.has_pixels or ld.sig.has_corners):
             return "the marker is never visible in the log"
     return None
 
@@ -212,8 +220,9 @@ def design(ld: LogData, base: Model, names: Sequence[str]) -> _Design:
                 ncol.append(np.zeros(n * CHANNELS[ch]))
                 continue
             x = np.nan_to_num(np.asarray(x, dtype=float)) / ld.floor[ch]
-            sd = np.nan_to_num(robust_noise_sigma(x)) * (sg_gain if ch != "pixel" else 1.0)
-            if ch != "pixel":
+            sd = np.nan_to_num(robust_noise_sigma(x)) * (sg_gain if ch not in UNSMOOTHED
+                                                          else 1.0)
+            if ch not in UNSMOOTHED:
                 x = ld.smooth(x)
             col.append(x.T.reshape(-1))
             ncol.append(np.repeat(sd, n))
@@ -363,6 +372,33 @@ def _bootstrap(D: _Design, names, train, rng, n_boot=100, block_intervals=50):
     return np.std(np.array(betas), axis=0), {n: float(np.std(v)) for n, v in pvals.items()}
 
 
+def _undetermined_terms(D: _Design, selected, train, thr: float) -> dict[str, list[str]]:
+    """Terms of the selected effects (with more than one term) whose typical magnitude
+    (``Effect.typical``) changes the residual by less than ``thr`` noise floors RMS, beyond all
+    the other selected terms and above the term's regressor noise."""
+    cols = [(nm, j) for nm in selected for j in range(len(D.terms[nm]))]
+    out: dict[str, list[str]] = {}
+    for nm, j in cols:
+        if len(D.terms[nm]) < 2:
+            continue
+        tm = D.terms[nm][j]
+        typ = REGISTRY[nm].typical.get(tm, 0.0)
+        if typ == 0.0:
+            continue
+        c = D.X[nm][train, j] * typ
+        nvar = (D.noise[nm][train, j] * typ) ** 2
+        A = np.column_stack([np.zeros((len(c), 0))] + [D.X[o][train, i] for o, i in cols
+                                                        if (o, i) != (nm, j)])
+        if A.shape[1]:
+            c = c - A @ _lstsq(A, c)
+        touch = D.X[nm][train, j] != 0
+        exc = float(np.sqrt(max(np.mean(c[touch] ** 2) - np.mean(nvar[touch]), 0.0))) \
+            if touch.any() else 0.0
+        if exc < thr:
+            out.setdefault(nm, []).append(tm)
+    return out
+
+
 def _physical(D: _Design, selected, nm, train) -> bool:
     """False when every coefficient that physics keeps >= 0 fits negative (no such effect)."""
     nn = REGISTRY[nm].nonnegative
@@ -381,6 +417,9 @@ def _error(res: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, float]:
     if "pixel" in res:
         px = res["pixel"][rows]
         out["pixel"] = float(rms(np.linalg.norm(px[np.all(np.isfinite(px), axis=1)], axis=1)))
+    if "pixel_accel" in res:      # RMS over the corners' components [px/s^2]
+        pa = res["pixel_accel"][rows]
+        out["pixel_accel"] = float(rms(pa[np.all(np.isfinite(pa), axis=1)]))
     return out
 
 
@@ -475,6 +514,18 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
         if nm in D.grid:
             _profile(D, nm, selected, train, blocks)
 
+    # ---- undetermined terms -----------------------------------------------------------------
+    # a term of a selected effect (linear drag's k_z in level flight) that a typical magnitude
+    # of it would move by less than the detection threshold, beyond what every other selected
+    # term explains and above its regressor's own noise, is undetermined on this flight: it
+    # is left out of the fit (coefficient 0 in the model) and reported without a value
+    undetermined = _undetermined_terms(D, selected, train, np.sqrt(min_floor))
+    for nm, terms in undetermined.items():
+        for tm in terms:
+            j = D.terms[nm].index(tm)
+            D.X[nm][:, j] = 0.0
+            D.noise[nm][:, j] = 0.0
+
     # ---- coefficients, bootstrap, t-test -------------------------------------------------
     rng = np.random.default_rng(seed)
 
@@ -567,14 +618,25 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
                 params.setdefault(k, v)
         except (ValueError, NotImplementedError):
             pass
+        # undetermined terms (of this effect, or of one it implies): no value is reported
+        und = list(undetermined.get(nm, [])) + [t for o in cls.implies
+                                                 for t in undetermined.get(o, [])] \
+            + list(getattr(cls, "unfitted", ()))
+        for tm in und:
+            params.pop(tm, None)
         amb = [r for r, _ in rivals.get(nm, []) if r not in selected]
         status = "ambiguous" if amb else "significant"
         msg = (f"competes with {', '.join(amb)} for the same residual: these data cannot tell "
                f"them apart ({'; '.join(REGISTRY[a].excited_by for a in amb)})") if amb else ""
-        findings.append(Finding(nm, status, float(shares[nm]), params, stds.get(nm, {}),
+        if und:
+            msg = (msg + "; " if msg else "") + (
+                f"undetermined on this flight: {', '.join(und)} (a typical value would change "
+                f"the residual by less than {thr:.2f} noise floors; {cls.excited_by})")
+        sd_nm = {k: v for k, v in stds.get(nm, {}).items() if k not in und}
+        findings.append(Finding(nm, status, float(shares[nm]), params, sd_nm,
                                 {**cls.coef_units, **cls().units()} if _default_ok(cls)
                                 else dict(cls.coef_units), float(gains.get(nm, 0.0) / sst_cv),
-                                excitation[nm], amb, msg))
+                                excitation[nm], amb, msg, und))
     findings.sort(key=lambda f: -f.explained_fraction)     # best first (stable for ties)
     rest = []
     for nm in names:
@@ -601,7 +663,7 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
     return Diagnosis(findings=findings, error_before=err_before, error_after=err_after,
                      model_before=base, model_after=after, fitted=fitted, noise_floor=floor,
                      n_fit=int(np.sum(np.arange(n) < split - gap)), n_test=int(t_rows.sum()),
-                     data=ld, split_index=split)
+                     data=ld, split_index=split, test_rows=t_rows)
 
 
 def _default_ok(cls) -> bool:

@@ -17,6 +17,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from ..effects.base import REGISTRY, Effect
+from ..effects.image_motion import predict_feature_accel
 from ..effects.signals import Signals
 from ..nominal import rigid_body_accelerations
 
@@ -60,6 +61,8 @@ class NominalModel:
         px = nominal_pixel(sig)
         if px is not None:
             out["pixel"] = px
+        if sig.has_corners:
+            out["pixel_accel"] = predict_feature_accel(sig)
         return out
 
 

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from .compare import residuals
+from .data import UNSMOOTHED
 
 
 def write_report(d, out_dir) -> list[Path]:
@@ -49,7 +50,7 @@ def write_report(d, out_dir) -> list[Path]:
             fe = next(x for x in d.fitted if x.name == f.name)
             contrib = fe.contribution(ld.sig)
             ch = next(iter(contrib))
-            x = contrib[ch] if ch == "pixel" else ld.smooth(contrib[ch])
+            x = contrib[ch] if ch in UNSMOOTHED else ld.smooth(contrib[ch])
             r = before[ch]
             ok = np.all(np.isfinite(r), axis=1) & np.all(np.isfinite(x), axis=1)
             ax.plot(x[ok].ravel(), r[ok].ravel(), ".", ms=1.5)

@@ -31,6 +31,7 @@ from typing import ClassVar
 import numpy as np
 
 from .base import CameraTruth, Effect, TruthState, register
+from .image_motion import feature_accel_derivative
 from .signals import Signals, allocation_matrix
 
 __all__ = ["LinearDrag", "QuadraticDrag", "PolynomialDrag", "Wind", "GroundEffect",
@@ -201,6 +202,8 @@ class Wind(Effect):
     coef_units: ClassVar[dict[str, str]] = {"Fx_N": "N", "Fy_N": "N"}
     excited_by: ClassVar[str] = "any flight (the wind force is there at hover)"
     implies: ClassVar[tuple[str, ...]] = ("linear_drag",)
+    #: parameters the fit does not estimate (reported as undetermined, never as 0)
+    unfitted: ClassVar[tuple[str, ...]] = ("vz",)
 
     def wrench(self, s, rng):
         w = np.array([self.vx, self.vy, self.vz])
@@ -592,9 +595,11 @@ def _pinhole(p_cam: np.ndarray, f_px: float) -> np.ndarray:
 class CameraFocal(Effect):
     """The camera's true focal length is ``scale`` times the nominal one (uncalibrated camera).
 
-    ``u = scale f X_c / Z_c`` [px]. Fitted on the marker centre's pixel through the nominal
-    projection ``f X_c / Z_c`` (coefficient ``delta = scale - 1``); needs image and target
-    columns.
+    ``u = scale f X_c / Z_c`` [px]. Fitted (coefficient ``delta = scale - 1``) on the marker
+    centre's pixel through the nominal projection ``f X_c / Z_c``, and on the corners' pixel
+    accelerations through the derivative of their Eq. 6 prediction with respect to ``delta``
+    (:func:`pinnvs.effects.image_motion.feature_accel_derivative`: the features scale, and so
+    do the depths back-projected from them); needs image and target columns.
     """
 
     scale: float = 1.1
@@ -614,7 +619,10 @@ class CameraFocal(Effect):
 
     @classmethod
     def regressors(cls, sig):
-        return {"delta": {"pixel": _pinhole(sig.p_cam_m, sig.f_px)}}
+        out = {"pixel": _pinhole(sig.p_cam_m, sig.f_px)}
+        if sig.has_corners:
+            out["pixel_accel"] = feature_accel_derivative(sig, focal_scale=True)
+        return {"delta": out}
 
     @classmethod
     def from_fit(cls, coef, fitted=None):
@@ -629,7 +637,10 @@ class CameraTilt(Effect):
     ``R_body_cam,true = R_body_cam,nominal Rx(roll) Ry(pitch) Rz(yaw)``, so a point seen at
     ``p`` by the nominal camera is at ``R_delta^T p`` in the true one. Fitted on the marker
     centre's pixel through the derivative of the projection with respect to each angle at
-    zero (small angles): ``d p / d a_i = p x e_i``.
+    zero (small angles): ``d p / d a_i = p x e_i``; and on the corners' pixel accelerations
+    through the derivative of their Eq. 6 prediction with respect to each angle (the tilted
+    camera sees the twist rotated, and the corners at other depths:
+    :func:`pinnvs.effects.image_motion.feature_accel_derivative`).
     """
 
     roll_rad: float = 0.03
@@ -658,6 +669,8 @@ class CameraTilt(Effect):
             dp = np.cross(p, e)
             z = p[:, 2:3]
             out[name] = {"pixel": f * (dp[:, :2] / z - p[:, :2] * dp[:, 2:3] / z ** 2)}
+            if sig.has_corners:
+                out[name]["pixel_accel"] = feature_accel_derivative(sig, axis=int(np.argmax(e)))
         return out
 
     @classmethod

@@ -10,7 +10,9 @@ Channels of a regressor (what one unit of the effect's coefficient adds):
 
 * ``"accel_world"``: translational acceleration, world ENU [m/s^2], ``(N, 3)``;
 * ``"alpha_body"``: angular acceleration, body FLU [rad/s^2], ``(N, 3)``;
-* ``"pixel"``: marker-centre pixel position [px], ``(N, 2)``.
+* ``"pixel"``: marker-centre pixel position [px], ``(N, 2)``;
+* ``"pixel_accel"``: the four corners' pixel accelerations [px/s^2], ``(N, 8)``, ordered
+  ``u1, v1, ..., u4, v4`` (see :mod:`pinnvs.effects.image_motion`).
 """
 from __future__ import annotations
 
@@ -21,8 +23,11 @@ import numpy as np
 __all__ = ["Signals", "CHANNELS", "CHANNEL_UNITS", "allocation_matrix"]
 
 #: channel name -> number of components.
-CHANNELS = {"accel_world": 3, "alpha_body": 3, "pixel": 2}
-CHANNEL_UNITS = {"accel_world": "m/s^2", "alpha_body": "rad/s^2", "pixel": "px"}
+CHANNELS = {"accel_world": 3, "alpha_body": 3, "pixel": 2, "pixel_accel": 8}
+CHANNEL_UNITS = {"accel_world": "m/s^2", "alpha_body": "rad/s^2", "pixel": "px",
+                 "pixel_accel": "px/s^2"}
+#: the fields of :class:`Signals` that are not per-sample arrays (never subset)
+_NOT_PER_SAMPLE = ("inertia_kgm2", "R_body_cam", "t_body_cam_m")
 
 
 def allocation_matrix(arm_length_m: float, yaw_moment_coeff_m: float) -> np.ndarray:
@@ -61,6 +66,15 @@ class Signals:
         p_cam_m: marker centre in the nominal camera frame [m], (N, 3) or None.
         f_px: nominal focal length [px] or None.
         pixel_ok: rows where ``uv_meas_px`` and ``p_cam_m`` are usable, (N,) bool.
+
+        For the image-feature accelerations (:mod:`pinnvs.effects.image_motion`), at the log
+        rows ``t_k`` (not the midpoints), raw (unfiltered):
+        uv_corners_px: corner pixels (N, 4, 2) [px]; img_ok_raw: rows with all four corners
+        visible (N,) bool; img_R_wb, img_w_body, img_v_world, img_p_world: the vehicle's
+        attitude, rate [rad/s], velocity [m/s], position [m]; target_p_world [m],
+        target_v_world [m/s] (N, 3): the marker centre and the AGV's velocity;
+        target_yaw_rate [rad/s] (N,); R_body_cam (3, 3), t_body_cam_m (3,) [m]: the nominal
+        camera mount; img_window: the Savitzky-Golay window [samples].
     """
 
     t: np.ndarray
@@ -83,6 +97,18 @@ class Signals:
     p_cam_m: np.ndarray | None = None
     f_px: float | None = None
     pixel_ok: np.ndarray | None = field(default=None)
+    uv_corners_px: np.ndarray | None = None
+    img_ok_raw: np.ndarray | None = None
+    img_R_wb: np.ndarray | None = None
+    img_w_body: np.ndarray | None = None
+    img_v_world: np.ndarray | None = None
+    img_p_world: np.ndarray | None = None
+    target_p_world: np.ndarray | None = None
+    target_v_world: np.ndarray | None = None
+    target_yaw_rate: np.ndarray | None = None
+    R_body_cam: np.ndarray | None = None
+    t_body_cam_m: np.ndarray | None = None
+    img_window: int | None = None
     #: the full, time-ordered signals this one is a subset of, and its rows there (set by
     #: :meth:`subset`: effects with a memory, such as a motor lag, filter the full history)
     root: "Signals | None" = field(default=None, repr=False)
@@ -113,6 +139,12 @@ class Signals:
         return self.uv_meas_px is not None and self.pixel_ok is not None \
             and bool(np.any(self.pixel_ok))
 
+    @property
+    def has_corners(self) -> bool:
+        """True when the image-feature acceleration channel can be evaluated."""
+        return self.uv_corners_px is not None and self.img_ok_raw is not None \
+            and bool(np.any(self.img_ok_raw))
+
     def world_accel(self, force_world_N: np.ndarray) -> np.ndarray:
         """A world force [N] (N, 3) as an acceleration [m/s^2] of the nominal mass."""
         return np.asarray(force_world_N) / self.mass_kg
@@ -141,5 +173,5 @@ class Signals:
             if name in ("root", "root_index"):
                 continue
             kw[name] = val[idx] if isinstance(val, np.ndarray) and val.ndim >= 1 \
-                and name != "inertia_kgm2" else val
+                and name not in _NOT_PER_SAMPLE else val
         return Signals(**kw, root=root, root_index=ridx[idx])

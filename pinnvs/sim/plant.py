@@ -157,6 +157,7 @@ class Plant:
             raise ValueError(f"effect_hold_s = {effect_hold_s!r} s must be a whole number of "
                              f"physics steps of {self.dt:g} s")
         self.estimator_noise = estimator_noise or EstimatorNoise()
+        self._noise_checked, self._noise_on = None, False
         if not isinstance(self.estimator_noise, EstimatorNoise):
             raise TypeError("estimator_noise must be an EstimatorNoise")
         self.effects = list(effects)
@@ -174,6 +175,7 @@ class Plant:
         self._cam_fovy0 = float(m.cam_fovy[self._cam])
         self._wrench_fx = [e for e in self.effects if _overrides(e, "wrench")]
         self._actuate_fx = [e for e in self.effects if _overrides(e, "actuate")]
+        self._no_fx = not self._wrench_fx and not self._actuate_fx   # step_n's fast path
         self._fmax = float(params.max_rotor_thrust_N)
         self._renderer = None
         self._A_inv = np.linalg.inv(allocation_matrix(params)).tolist()
@@ -285,23 +287,31 @@ class Plant:
                              f"({mx!r}, {my!r}, {mz!r}) N m")
         self.thrust_cmd_N = thrust_N
         a0, a1, a2, a3 = self._A_inv   # mix: f = A^-1 [T, M_x, M_y, M_z]
-        f_cmd = [a0[0] * thrust_N + a0[1] * mx + a0[2] * my + a0[3] * mz,
-                 a1[0] * thrust_N + a1[1] * mx + a1[2] * my + a1[3] * mz,
-                 a2[0] * thrust_N + a2[1] * mx + a2[2] * my + a2[3] * mz,
-                 a3[0] * thrust_N + a3[1] * mx + a3[2] * my + a3[3] * mz]
+        f0 = a0[0] * thrust_N + a0[1] * mx + a0[2] * my + a0[3] * mz
+        f1 = a1[0] * thrust_N + a1[1] * mx + a1[2] * my + a1[3] * mz
+        f2 = a2[0] * thrust_N + a2[1] * mx + a2[2] * my + a2[3] * mz
+        f3 = a3[0] * thrust_N + a3[1] * mx + a3[2] * my + a3[3] * mz
         m, d = self.model, self.data
-        if not self._wrench_fx and not self._actuate_fx:
-            fmax = self._fmax
-            f = [0.0 if fi < 0.0 else (fmax if fi > fmax else fi) for fi in f_cmd]
+        if self._no_fx:
+            fmax = self._fmax   # each rotor clipped to [0, max_rotor_thrust_N]
+            f = [0.0 if f0 < 0.0 else (fmax if f0 > fmax else f0),
+                 0.0 if f1 < 0.0 else (fmax if f1 > fmax else f1),
+                 0.0 if f2 < 0.0 else (fmax if f2 > fmax else f2),
+                 0.0 if f3 < 0.0 else (fmax if f3 > fmax else f3)]
             d.ctrl[:] = f
             self.rotor_thrust_N = f
+            if (self._contacts_off and float(d.qpos[2]) - self.geometry.leg_drop_m
+                    > self._contact_ceiling_m and (self.agv_trajectory is None or d.time
+                                                   - self._agv_t < self.agv_update_s - 1e-9)):
+                mujoco.mj_step(m, d, nstep=n)   # high, AGV not due: _before_hold has nothing
+                return                          # to do, one chunk (the loop below, inlined)
             while n > 0:   # one chunk while high (no contacts), effect holds near the ground
                 self._before_hold()
                 k = n if self._contacts_off else min(n, self.hold_steps)
                 mujoco.mj_step(m, d, nstep=k)
                 n -= k
             return
-        f_cmd = np.array(f_cmd)
+        f_cmd = np.array([f0, f1, f2, f3])
         xfrc = d.xfrc_applied[self._quad]
         while n > 0:
             self._before_hold()
@@ -373,12 +383,14 @@ class Plant:
         by default); the range is MuJoCo's rangefinder, evaluated at the start of the last
         physics step."""
         d = self.data
-        q = d.qpos[3:7].copy()
-        p, v, w = d.qpos[0:3].copy(), d.qvel[0:3].copy(), d.qvel[3:6].copy()
+        qpos, qvel = d.qpos[0:7].copy(), d.qvel[0:6].copy()   # views of private copies
+        p, q, v, w = qpos[0:3], qpos[3:7], qvel[0:3], qvel[3:6]
         r = float(d.sensordata[self._range_adr])
         r = r if r >= 0 else math.nan
         en = self.estimator_noise
-        if en.active:
+        if en is not self._noise_checked:   # EstimatorNoise is frozen: check it once
+            self._noise_checked, self._noise_on = en, en.active
+        if self._noise_on:
             g = self._est_rng
             p += g.normal(0.0, en.sigma_p_m, 3)
             v += g.normal(0.0, en.sigma_v_mps, 3)

@@ -85,6 +85,13 @@ def make_controller(controller, altitude_m: float, task: str) -> Controller:
     raise ValueError(f"unknown controller {controller!r}; use 'pid' or pass a Controller")
 
 
+def _floats(x) -> list[float]:
+    """A setpoint (array or sequence) as a list of Python floats."""
+    if type(x) is np.ndarray:
+        return x.astype(float, copy=False).ravel().tolist()
+    return [float(v) for v in x]
+
+
 def _ratio(a: float, b: float, what: str) -> int:
     n = int(round(a / b))
     if n < 1 or abs(n * b - a) > 1e-9 * a:
@@ -179,11 +186,18 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
     n_phys = int(round(physics_hz / inner_hz))
     n_frames = 0                       # frames taken so far; frame i is due at i / camera_hz
     tick_eps = 0.25 / physics_hz
+    t_frame = -tick_eps                # a frame is taken once data.time >= t_frame
+    d = plant.data
+    isfinite = math.isfinite
+    # the inner loop's calls, bound once (250 Hz: attribute look-ups add up)
+    attitude_rates, step_n = plant.attitude_rates, plant.step_n
+    att_moments, rate_moments = att.moments_f, rate_ctrl.moments_f
     try:
         for k in range(n_outer):
-            if plant.data.time >= n_frames / camera_hz - tick_eps:
+            if d.time >= t_frame:
                 frame = cam.observe()
                 n_frames += 1
+                t_frame = n_frames / camera_hz - tick_eps
                 if frame.image is not None and len(images) < keep_images:
                     images.append(frame.image)
             meas = plant.measure()
@@ -198,36 +212,39 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
                     rows.append(row)
                 msum = [0.0, 0.0, 0.0]
                 c, vt, _ = plant.agv_state()
-                row = [meas.t, *meas.p_world, *meas.v_world, *meas.q_wb, *meas.w_body,
-                       cmd.thrust_N, 0.0, 0.0, 0.0, *frame.uv_px.ravel(), float(frame.visible),
-                       meas.range_m, c[0], c[1], c[2], vt[0], vt[1]]
+                row = [meas.t, *meas.p_world.tolist(), *meas.v_world.tolist(),
+                       *meas.q_wb.tolist(), *meas.w_body.tolist(), cmd.thrust_N, 0.0, 0.0, 0.0,
+                       *frame.uv_px.ravel().tolist(), float(frame.visible), meas.range_m,
+                       *c.tolist(), *vt.tolist()]
+            # which inner loop: 0 attitude setpoint, 1 rate setpoint, 2 moments held
             if cmd.q_des_wb is not None:
-                q_des = [float(v) for v in cmd.q_des_wb]
+                mode, q_des, yaw_rate = 0, _floats(cmd.q_des_wb), cmd.yaw_rate_des
             elif cmd.w_des_body is not None:
-                w_des = [float(v) for v in cmd.w_des_body]
+                mode, w_des = 1, _floats(cmd.w_des_body)
             else:
-                M_fixed = tuple(float(v) for v in cmd.moments_body_Nm)
+                mode, M_fixed = 2, tuple(_floats(cmd.moments_body_Nm))
             thrust = float(cmd.thrust_N)
             for j in range(n_inner):
-                if j and plant.data.time >= n_frames / camera_hz - tick_eps:
+                if j and d.time >= t_frame:
                     frame = cam.observe()   # between outer ticks: seen at the next one
                     n_frames += 1
+                    t_frame = n_frames / camera_hz - tick_eps
                     if frame.image is not None and len(images) < keep_images:
                         images.append(frame.image)
-                q, w = plant.attitude_rates()
-                if cmd.q_des_wb is not None:
-                    M = att.moments_f(q, w, q_des, cmd.yaw_rate_des)
-                elif cmd.w_des_body is not None:
-                    M = rate_ctrl.moments_f(w[0], w[1], w[2], *w_des)
+                q, w = attitude_rates()
+                if mode == 0:
+                    Mx, My, Mz = att_moments(q, w, q_des, yaw_rate)
+                elif mode == 1:
+                    Mx, My, Mz = rate_moments(w[0], w[1], w[2], *w_des)
                 else:
-                    M = M_fixed
-                msum[0] += M[0]
-                msum[1] += M[1]
-                msum[2] += M[2]
-                plant.step_n(thrust, M[0], M[1], M[2], n_phys)
+                    Mx, My, Mz = M_fixed
+                msum[0] += Mx
+                msum[1] += My
+                msum[2] += Mz
+                step_n(thrust, Mx, My, Mz, n_phys)
             if bar is not None:
                 bar.update(1)
-            if not np.all(np.isfinite(plant.data.qpos)):
+            if not all(map(isfinite, d.qpos.tolist())):
                 status = "diverged"
                 break
             if stop_at is None and ctrl.finished:
@@ -245,7 +262,8 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
         cam.close()
         plant.close()
 
-    df = pd.DataFrame(rows, columns=list(LOG_COLUMNS))
+    df = pd.DataFrame(np.array(rows, dtype=float).reshape(-1, len(LOG_COLUMNS)),
+                      columns=list(LOG_COLUMNS))   # one array: faster than from lists
     df["visible"] = df["visible"].astype(np.int8)
     cp = params.camera
     meta = {

@@ -17,8 +17,10 @@ the top face so that the image's "up" is +y_M and "right" is +x_M seen from abov
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 from string import Template
 
 import numpy as np
@@ -163,6 +165,7 @@ def marker_corners_marker_m(marker_size_m: float) -> np.ndarray:
     return square_marker_corners(marker_size_m)   # one place for the corner order
 
 
+@lru_cache(maxsize=8)   # bytes (immutable); the PNG encoding is ~2 ms of each flight's set-up
 def marker_texture_png(dictionary: str, marker_id: int, marker_size_m: float,
                        plate_m: float, px_per_m: int = 800) -> bytes:
     """PNG bytes of the ArUco marker centred on a white plate (the quiet zone).
@@ -229,7 +232,18 @@ def build_mjcf(params: MultirotorParams = TABLE_I, physics_hz: float = 1000.0,
 
 def build_model(params: MultirotorParams = TABLE_I, physics_hz: float = 1000.0,
                 geometry: SceneGeometry = GEOMETRY):
-    """Compile the scene: ``mujoco.MjModel`` with the marker texture generated now."""
+    """Compile the scene: ``mujoco.MjModel`` with the marker texture generated now.
+
+    Each call returns a model of its own (a copy of a compiled one, remembered per
+    ``(params, physics_hz, geometry)``: the plant changes its camera and flags)."""
+    try:
+        model = _compiled_model(params, float(physics_hz), geometry)
+    except TypeError:   # unhashable parameters (e.g. arrays in a user's params): no cache
+        model = _compile(params, physics_hz, geometry)
+    return copy.copy(model)
+
+
+def _compile(params: MultirotorParams, physics_hz: float, geometry: SceneGeometry):
     import mujoco
 
     cam = params.camera
@@ -237,3 +251,8 @@ def build_model(params: MultirotorParams = TABLE_I, physics_hz: float = 1000.0,
                              geometry.plate_m)
     return mujoco.MjModel.from_xml_string(build_mjcf(params, physics_hz, geometry),
                                           assets={"marker.png": png})
+
+
+@lru_cache(maxsize=16)
+def _compiled_model(params: MultirotorParams, physics_hz: float, geometry: SceneGeometry):
+    return _compile(params, physics_hz, geometry)

@@ -182,8 +182,11 @@ class ProjectedCamera(_Camera):
     def observe(self) -> CameraFrame:
         uv, Z = self.true_pixels_f()
         hw, hh = 0.5 * self.width_px, 0.5 * self.height_px
-        inside = (min(Z) > 0.0 and all(-hw < u < hw for u in uv[0::2])
-                  and all(-hh < v < hh for v in uv[1::2]))
+        # all in front (then all pixels are numbers) and all inside the image
+        inside = min(Z) > 0.0
+        if inside:
+            us, vs = uv[0::2], uv[1::2]
+            inside = -hw < min(us) and max(us) < hw and -hh < min(vs) and max(vs) < hh
         t = float(self.plant.data.time)
         if not inside:
             return self._finish(t, None)
