@@ -81,7 +81,7 @@ def test_hidden_effects_and_landing():
     assert np.hypot(last["x"] - last["tx"], last["y"] - last["ty"]) < 0.31
     touch = d.iloc[int(np.argmax(d["thrust"].to_numpy() == 0.0))]
     assert np.hypot(touch["x"] - touch["tx"], touch["y"] - touch["ty"]) < 0.25
-    log2 = fly(duration_s=0.5, effects=[Spy()])
+    log2 = fly(duration_s=0.5, effects=[Spy()], record_effects=True)
     assert log2.meta["effects"] == ["test_spy()"]
 
 

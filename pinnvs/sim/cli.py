@@ -37,8 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="camera mode (default projected)")
     p.add_argument("--effects", nargs="*", default=[], metavar="NAME[:k=v,...]|PRESET",
                    help="physical effects to switch on, or a preset (gazebo, real)")
-    p.add_argument("--hide-effects", action="store_true",
-                   help="do not name the effects in the sidecar (hidden-effect tests)")
+    p.add_argument("--record-effects", action="store_true",
+                   help="list the effects and their parameters in the sidecar (provenance); "
+                        "by default the sidecar says only that they are hidden")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--log-hz", type=float, default=50.0, help="log rate [Hz] (default 50)")
     p.add_argument("--out", required=True, help="log file, .parquet or .csv")
@@ -66,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
                   altitude_m=args.altitude, duration_s=args.duration, controller=args.controller,
                   camera=args.camera, effects=args.effects, seed=args.seed, task=args.task,
                   log_hz=args.log_hz, progress=not args.no_progress,
-                  record_effects=not args.hide_effects)
+                  record_effects=args.record_effects)
     except (ValueError, KeyError, TypeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -19,8 +19,8 @@ The log (:class:`pinnvs.logs.FlightLog`) has one row per ``1 / log_hz``: the mea
 ``t``, the command issued at ``t`` (thrust; moments = mean of the inner-loop moments over
 ``[t, t + dt)``), the image features the controller saw at ``t``, the range (``depth``) and the
 AGV's marker centre and velocity (``tx ty tz tvx tvy``). The sidecar holds the nominal vehicle
-and camera (what a user's model is told), never the effects' truth; ``record_effects=False``
-hides even their names (for hidden-effect tests).
+and camera (what a user's model is told), never the effects' truth: by default it says only
+``"effects": "hidden"``; ``record_effects=True`` lists them, as provenance for your own runs.
 """
 from __future__ import annotations
 
@@ -104,7 +104,7 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
         controller: str | Controller = "pid", camera: str = "projected",
         effects: Sequence[Effect | str] = (), seed: int = 0,
         params: MultirotorParams = TABLE_I, task: str = "track", log_hz: float = 50.0,
-        progress: bool = False, record_effects: bool = True,
+        progress: bool = False, record_effects: bool = False,
         physics_hz: float | None = None, rates: LoopRates = LOOP_RATES,
         camera_hz: float | None = None, start_offset_m=(0.0, 0.0),
         start_yaw_rad: float = 0.0, true_params: MultirotorParams | None = None,
@@ -124,7 +124,9 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
         task: ``"track"`` or ``"land"`` (the flight ends 0.5 s after touch-down).
         log_hz: log rate [Hz] (a divisor of the outer-loop rate).
         progress: show a tqdm progress bar.
-        record_effects: list the effects by name in the sidecar (False for hidden tests).
+        record_effects: also list the effects (names and parameters) in the sidecar, as
+            provenance for your own runs. Off by default: the sidecar is what a model is told,
+            and the truth stays hidden (``"effects": "hidden"``).
         physics_hz: physics rate [Hz] (default ``rates.physics_hz``).
         rates: loop rates (outer 50 Hz, inner 250 Hz).
         camera_hz: camera frame rate [Hz] (at most the inner-loop rate; default: the outer rate
