@@ -30,8 +30,15 @@ torch tensors (see :mod:`pinnvs.symbolic`).
 """
 from __future__ import annotations
 
+import math
+
 from .params import TABLE_I, MultirotorParams
-from .symbolic import backend_of
+from .symbolic import NUMPY, Backend, backend_of
+
+#: plain Python floats (the 50 Hz closed loop's scalars): ``math``'s functions, the NumPy
+#: backend's stack and split; ~4x faster than NumPy's on a float (same formulas)
+_MATH = Backend("math", math.sin, math.cos, math.tan, math.sqrt, math.atan2, NUMPY.stack,
+                NUMPY.split)
 
 __all__ = ["STATE_NAMES", "INPUT_NAMES", "inertia_ratios", "nominal_accelerations",
            "nominal_state_derivative", "auxiliary_from_thrust", "thrust_from_auxiliary",
@@ -117,7 +124,10 @@ def thrust_from_auxiliary(u_x, u_y, u_z, psi):
     sqrt((u_x cos psi + u_y sin psi)^2 + u_z^2))``, ``theta_d = atan2(u_x cos psi + u_y sin psi,
     u_z)`` [rad]. Unique for ``u_z > 0`` with ``|phi_d|, |theta_d| < pi/2`` (Eq. 4's range).
     """
-    be = backend_of(u_x, u_y, u_z, psi)
+    if type(u_x) is float and type(u_y) is float and type(u_z) is float and type(psi) is float:
+        be = _MATH   # plain floats (the 50 Hz closed loop): the same formulas, on ``math``
+    else:
+        be = backend_of(u_x, u_y, u_z, psi)
     cp, sp = be.cos(psi), be.sin(psi)
     forward = u_x * cp + u_y * sp
     lateral = u_x * sp - u_y * cp

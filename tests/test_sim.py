@@ -200,3 +200,54 @@ def test_estimator_noise_is_seeded_and_has_its_magnitude():
     assert np.array_equal(clean.p_world, [0, 0, 4.0])
     with pytest.raises(ValueError, match="sigma_p_m"):
         EstimatorNoise(sigma_p_m=-1.0)
+
+
+def _lowest_point_m(p: Plant) -> float:
+    """Lowest world z of the quadrotor's colliding geoms [m] (their bounding boxes, via
+    MuJoCo's per-geom AABB in the geom frame)."""
+    import mujoco
+
+    m, d = p.model, p.data
+    quad = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "quad")
+    low = np.inf
+    for g in np.flatnonzero((m.geom_bodyid == quad) & (m.geom_contype > 0)):
+        c, h = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
+        R = d.geom_xmat[g].reshape(3, 3)
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+        low = min(low, float((d.geom_xpos[g] + (c + corners * h) @ R.T)[:, 2].min()))
+    return low
+
+
+@pytest.mark.parametrize("xy, q_wb", [
+    ((3.0, 0.0), (0.0, 1.0, 0.0, 0.0)),                         # upside down, clear of the AGV
+    ((0.35, 0.05), (np.cos(1.2), np.sin(1.2), 0.0, 0.0)),       # tipped 137 deg, on the AGV's edge
+])
+def test_a_tipped_vehicle_rests_on_its_airframe_above_the_ground(xy, q_wb):
+    import mujoco
+
+    p = Plant()                                  # the AGV parked at the origin
+    p.reset(p_world=(*xy, 1.0))
+    p.data.qpos[3:7] = q_wb
+    mujoco.mj_forward(p.model, p.data)
+    p.step(0.0, np.zeros(3), 2.5)                # rotors off: a drop from 1 m
+    d = p.data
+    assert d.ncon >= 1                           # it rests on something
+    assert float(d.qpos[2]) > 0.02               # the centre of mass is above the ground
+    # no part sinks: contacts penetrate by millimetres at most (soft contacts)
+    assert min(d.contact[i].dist for i in range(d.ncon)) > -6e-3
+    assert _lowest_point_m(p) > -0.01
+    assert np.linalg.norm(d.qvel[0:3]) < 0.05    # at rest
+
+
+def test_airframe_reach_is_inside_the_contact_ceiling():
+    """Contacts are skipped while the feet are ``contact_margin_m`` above the AGV: that is
+    safe only if no colliding part reaches further than that below the centre of mass."""
+    import mujoco
+
+    p = Plant()
+    m = p.model
+    quad = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "quad")
+    geoms = np.flatnonzero((m.geom_bodyid == quad) & (m.geom_contype > 0))
+    assert len(geoms) > 4                        # more than the four feet collide
+    reach = max(np.linalg.norm(m.geom_pos[g]) + m.geom_rbound[g] for g in geoms)
+    assert reach < p.geometry.leg_drop_m + p.contact_margin_m

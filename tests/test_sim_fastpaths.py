@@ -142,3 +142,76 @@ def test_compiled_model_copies_are_independent():
     assert b.opt.disableflags != a.opt.disableflags
     assert np.array_equal(build_model(TABLE_I, 1000.0).opt.timestep, 0.001)
     assert R_BODY_CAM_NOMINAL.shape == (3, 3)
+
+
+def test_scalar_thrust_from_auxiliary_equals_the_numpy_path():
+    from pinnvs.nominal import auxiliary_from_thrust, thrust_from_auxiliary
+
+    rng = np.random.default_rng(4)
+    u = rng.normal(0.0, 5.0, (500, 4))
+    u[:, 2] = np.abs(u[:, 2]) + 0.1
+    arr = thrust_from_auxiliary(u[:, 0], u[:, 1], u[:, 2], u[:, 3])   # the NumPy backend
+    for i, (ux, uy, uz, psi) in enumerate(u.tolist()):
+        out = thrust_from_auxiliary(ux, uy, uz, psi)                   # the float branch
+        assert all(type(v) is float for v in out)
+        assert np.allclose(out, [a[i] for a in arr], rtol=1e-15, atol=1e-14)
+        # and it inverts Eq. 4's auxiliary-input map
+        assert np.allclose(auxiliary_from_thrust(*out[:1], *out[1:], psi), (ux, uy, uz),
+                           rtol=0, atol=1e-12)
+
+
+def test_whole_frame_log_check_rejects_what_the_column_check_rejects():
+    import pandas as pd
+    import pytest
+
+    from pinnvs.logs import LogError, validate_frame
+    from pinnvs.sim.runner import fly
+
+    df = fly(duration_s=0.3).data
+    validate_frame(df)
+    cases = [("x", 3, np.inf, "column 'x' \\[m\\] has a non-finite value .* row 3"),
+             ("vz", 5, np.nan, "column 'vz' \\[m/s\\] has a non-finite value .* row 5"),
+             ("u2", 2, np.inf, "column 'u2' \\[px\\] has a non-finite value .* row 2")]
+    for col, row, val, msg in cases:
+        bad = df.copy()
+        bad.loc[row, col] = val
+        with pytest.raises(LogError, match=msg):
+            validate_frame(bad)
+    bad = df.copy()                     # NaN pixels while "visible": rejected
+    bad.loc[4, "v3"] = np.nan
+    bad.loc[4, "visible"] = 1
+    with pytest.raises(LogError, match="column 'v3'.* row 4"):
+        validate_frame(bad)
+    ok = df.copy()                      # NaN pixels and depth while not visible: fine
+    ok.loc[4, ["u1", "v1", "depth"]] = np.nan
+    ok.loc[4, "visible"] = 0
+    validate_frame(ok)
+    mixed = df.copy()                   # a text column elsewhere: the column-by-column path
+    mixed["note"] = "a"
+    validate_frame(mixed)
+    mixed.loc[1, "y"] = np.nan
+    with pytest.raises(LogError, match="column 'y'.* row 1"):
+        validate_frame(mixed)
+    assert isinstance(df, pd.DataFrame)
+
+
+def test_range_sensor_once_per_call_gives_the_every_step_value():
+    """step_n evaluates the rangefinder on its last physics step only (or not at all with
+    sense=False): measure() reads the same range as with the sensor on every step."""
+    import pytest
+
+    a, b = (Plant(agv_trajectory=make_trajectory("circle")) for _ in range(2))
+    b._no_sensor = 0                            # b: the sensor on at every physics step
+    for p in (a, b):
+        p.reset(p_world=(1.0, 0.2, 0.9))        # low: contacts on, the AGV below
+    for k in range(40):
+        T = TABLE_I.hover_thrust_N * (0.9 + 0.05 * np.sin(0.3 * k))
+        a.step_n(T, 0.0, 0.0, 0.0, 2, sense=(k % 5 == 4))
+        b.step_n(T, 0.0, 0.0, 0.0, 2)
+        if k % 5 == 4:
+            ma, mb = a.measure(), b.measure()
+            assert np.isfinite(ma.range_m) and ma.range_m == mb.range_m
+            assert np.array_equal(ma.p_world, mb.p_world)
+        else:
+            with pytest.raises(RuntimeError, match="sense=False"):
+                a.measure()

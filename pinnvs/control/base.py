@@ -82,8 +82,8 @@ class Command:
     info: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        given = [x is not None for x in (self.q_des_wb, self.w_des_body, self.moments_body_Nm)]
-        if sum(given) != 1:
+        if ((self.q_des_wb is None) + (self.w_des_body is None)
+                + (self.moments_body_Nm is None)) != 2:   # exactly one given
             raise ValueError("a Command needs exactly one of q_des_wb, w_des_body, "
                              "moments_body_Nm")
 

@@ -178,7 +178,7 @@ class Plant:
         self._no_fx = not self._wrench_fx and not self._actuate_fx   # step_n's fast path
         self._fmax = float(params.max_rotor_thrust_N)
         self._renderer = None
-        self._A_inv = np.linalg.inv(allocation_matrix(params)).tolist()
+        self._A_inv_flat = tuple(np.linalg.inv(allocation_matrix(params)).ravel().tolist())
         self._agv_cache: tuple[float, tuple] | None = None   # (t, trajectory.state(t))
         #: how often the AGV (a mocap body) is moved along its path while the vehicle is high
         #: (it is moved every step when contacts are on, and before every rendered frame) [s]
@@ -189,6 +189,10 @@ class Plant:
         self._contact_ceiling_m = geometry.agv_top_m + self.contact_margin_m
         self._no_contact = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
         self._contacts_off = False
+        self._no_sensor = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+        self._range_stale = False          # step_n(..., sense=False) was the last step
+        self._opt = m.opt                  # views, bound once (attribute look-ups add up)
+        self._ctrl, self._qpos = self.data.ctrl, self.data.qpos
         self.marker_corners_m = marker_corners_marker_m(params.camera.marker_size_m)
         self.reset()
 
@@ -227,6 +231,7 @@ class Plant:
         m.opt.disableflags &= ~self._no_contact
         self._update_contacts()
         mujoco.mj_forward(m, d)
+        self._range_stale = False
 
     # -- time --------------------------------------------------------------------------------
     @property
@@ -255,8 +260,11 @@ class Plant:
     def _update_contacts(self) -> None:
         """Collisions only matter near the ground or the AGV: skip the collision pipeline
         while the feet are more than ``contact_margin_m`` above the AGV's top (same physics,
-        less work: nothing can touch up there)."""
-        high = float(self.data.qpos[2]) - self.geometry.leg_drop_m > self._contact_ceiling_m
+        less work: nothing can touch up there). Checked before every effect hold (4 ms): the
+        airframe reaches at most ``contact_margin_m + leg_drop_m`` from its centre of mass
+        (checked by ``tests/test_sim.py``), so nothing can touch before the next check unless
+        the vehicle falls 0.5 m in 4 ms (125 m/s)."""
+        high = self._qpos.item(2) - self.geometry.leg_drop_m > self._contact_ceiling_m
         if high != self._contacts_off:
             self._contacts_off = high
             if high:
@@ -279,43 +287,57 @@ class Plant:
         mx, my, mz = (float(v) for v in moments_body_Nm)
         self.step_n(float(thrust_N), mx, my, mz, n)
 
-    def step_n(self, thrust_N: float, mx: float, my: float, mz: float, n: int) -> None:
-        """:meth:`step` for ``n`` physics steps, floats in (the closed loop's fast path)."""
+    def step_n(self, thrust_N: float, mx: float, my: float, mz: float, n: int,
+               sense: bool = True) -> None:
+        """:meth:`step` for ``n`` physics steps, floats in (the closed loop's fast path).
+
+        ``sense=False`` skips the range sensor on every step of this call (it is a ray cast,
+        about half of a physics step's cost): for a caller that calls :meth:`measure` only
+        after a later ``step_n(..., sense=True)`` (the runner's inner ticks but the last of each
+        outer tick). With ``sense=True`` the sensor is evaluated on the last step only, which is
+        the only one :meth:`measure` reads (same value: the sensor is stateless).
+        """
         if not (math.isfinite(thrust_N) and math.isfinite(mx) and math.isfinite(my)
                 and math.isfinite(mz)):
             raise ValueError(f"non-finite command: thrust {thrust_N!r} N, moments "
                              f"({mx!r}, {my!r}, {mz!r}) N m")
         self.thrust_cmd_N = thrust_N
-        a0, a1, a2, a3 = self._A_inv   # mix: f = A^-1 [T, M_x, M_y, M_z]
-        f0 = a0[0] * thrust_N + a0[1] * mx + a0[2] * my + a0[3] * mz
-        f1 = a1[0] * thrust_N + a1[1] * mx + a1[2] * my + a1[3] * mz
-        f2 = a2[0] * thrust_N + a2[1] * mx + a2[2] * my + a2[3] * mz
-        f3 = a3[0] * thrust_N + a3[1] * mx + a3[2] * my + a3[3] * mz
-        m, d = self.model, self.data
+        # mix: f = A^-1 [T, M_x, M_y, M_z] (A^-1's 16 entries, row by row)
+        a00, a01, a02, a03, a10, a11, a12, a13, a20, a21, a22, a23, a30, a31, a32, a33 = \
+            self._A_inv_flat
+        f0 = a00 * thrust_N + a01 * mx + a02 * my + a03 * mz
+        f1 = a10 * thrust_N + a11 * mx + a12 * my + a13 * mz
+        f2 = a20 * thrust_N + a21 * mx + a22 * my + a23 * mz
+        f3 = a30 * thrust_N + a31 * mx + a32 * my + a33 * mz
+        d = self.data
+        self._range_stale = not sense
         if self._no_fx:
             fmax = self._fmax   # each rotor clipped to [0, max_rotor_thrust_N]
             f = [0.0 if f0 < 0.0 else (fmax if f0 > fmax else f0),
                  0.0 if f1 < 0.0 else (fmax if f1 > fmax else f1),
                  0.0 if f2 < 0.0 else (fmax if f2 > fmax else f2),
                  0.0 if f3 < 0.0 else (fmax if f3 > fmax else f3)]
-            d.ctrl[:] = f
+            self._ctrl[:] = f
             self.rotor_thrust_N = f
-            if (self._contacts_off and float(d.qpos[2]) - self.geometry.leg_drop_m
+            if (n <= self.hold_steps and self._contacts_off
+                    and self._qpos.item(2) - self.geometry.leg_drop_m
                     > self._contact_ceiling_m and (self.agv_trajectory is None or d.time
                                                    - self._agv_t < self.agv_update_s - 1e-9)):
-                mujoco.mj_step(m, d, nstep=n)   # high, AGV not due: _before_hold has nothing
-                return                          # to do, one chunk (the loop below, inlined)
-            while n > 0:   # one chunk while high (no contacts), effect holds near the ground
+                self._mj_steps(n, sense)   # high, AGV not due: _before_hold has nothing
+                return                     # to do, one chunk (the loop below, inlined)
+            while n > 0:   # effect holds: contacts on/off and the AGV checked before each
                 self._before_hold()
-                k = n if self._contacts_off else min(n, self.hold_steps)
-                mujoco.mj_step(m, d, nstep=k)
+                k = min(n, self.hold_steps)
                 n -= k
+                self._mj_steps(k, sense and n == 0)
             return
+        m = self.model
         f_cmd = np.array([f0, f1, f2, f3])
         xfrc = d.xfrc_applied[self._quad]
         while n > 0:
             self._before_hold()
             k = min(n, self.hold_steps)
+            n -= k
             s = self.truth()
             if self._wrench_fx:
                 force_w = np.zeros(3)
@@ -328,22 +350,42 @@ class Plant:
                 xfrc[3:6] = s.R_world_body @ torque_b
             if self._actuate_fx:
                 prev = self._act_prev
-                for _ in range(k):
+                opt = self._opt
+                for i_step in range(k):
                     f = f_cmd
                     for i, e in enumerate(self._actuate_fx):
                         f = np.asarray(e.actuate(f, prev[i], self.dt, s), dtype=float)
                         prev[i] = f
                     f = np.clip(f, 0.0, self._fmax)
                     d.ctrl[:] = f
-                    mujoco.mj_step(m, d)
+                    if sense and n == 0 and i_step == k - 1:
+                        mujoco.mj_step(m, d)         # the last step: the range sensor on
+                    else:
+                        opt.disableflags |= self._no_sensor
+                        mujoco.mj_step(m, d)
+                        opt.disableflags &= ~self._no_sensor
                 self.rotor_thrust_N = f
             else:
                 f = np.clip(f_cmd, 0.0, self._fmax)
                 d.ctrl[:] = f
                 self.rotor_thrust_N = f
-                mujoco.mj_step(m, d, nstep=k)
-            n -= k
+                self._mj_steps(k, sense and n == 0)
         xfrc[:] = 0.0
+
+    def _mj_steps(self, k: int, sense: bool) -> None:
+        """``k`` physics steps (``mj_step``); the range sensor evaluated on the last one if
+        ``sense``, else on none (its ray cast is about half of a step's cost)."""
+        m, d, opt = self.model, self.data, self._opt
+        if sense:
+            if k > 1:
+                opt.disableflags |= self._no_sensor
+                mujoco.mj_step(m, d, nstep=k - 1)
+                opt.disableflags &= ~self._no_sensor
+            mujoco.mj_step(m, d)
+        else:
+            opt.disableflags |= self._no_sensor
+            mujoco.mj_step(m, d, nstep=k)
+            opt.disableflags &= ~self._no_sensor
 
     def _before_hold(self) -> None:
         """Contacts on/off by height; the AGV moved when due."""
@@ -382,6 +424,9 @@ class Plant:
         """State estimate and range: the rigid body's state (plus :attr:`estimator_noise`, off
         by default); the range is MuJoCo's rangefinder, evaluated at the start of the last
         physics step."""
+        if self._range_stale:
+            raise RuntimeError("Plant.measure() after step_n(..., sense=False): the range "
+                               "sensor was not evaluated; step with sense=True before measuring")
         d = self.data
         qpos, qvel = d.qpos[0:7].copy(), d.qvel[0:6].copy()   # views of private copies
         p, q, v, w = qpos[0:3], qpos[3:7], qvel[0:3], qvel[3:6]
@@ -441,7 +486,8 @@ class Plant:
             self._scene_option = mujoco.MjvOption()
             self._scene_option.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = False
         self._move_agv(self.t)
-        mujoco.mj_forward(self.model, self.data)
+        mujoco.mj_forward(self.model, self.data)   # (the range sensor too, as before)
+        self._range_stale = False
         self._renderer.update_scene(self.data, camera=self._cam, scene_option=self._scene_option)
         return self._renderer.render()
 

@@ -186,6 +186,7 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
         from tqdm.auto import tqdm
         bar = tqdm(total=n_outer, desc=f"fly {path.name} ({camera})", unit="tick", leave=False)
     n_phys = int(round(physics_hz / inner_hz))
+    j_last = n_inner - 1               # the range sensor is read after this inner tick only
     n_frames = 0                       # frames taken so far; frame i is due at i / camera_hz
     tick_eps = 0.25 / physics_hz
     t_frame = -tick_eps                # a frame is taken once data.time >= t_frame
@@ -243,7 +244,7 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
                 msum[0] += Mx
                 msum[1] += My
                 msum[2] += Mz
-                step_n(thrust, Mx, My, Mz, n_phys)
+                step_n(thrust, Mx, My, Mz, n_phys, j == j_last)   # range read after the last
             if bar is not None:
                 bar.update(1)
             if not all(map(isfinite, d.qpos.tolist())):

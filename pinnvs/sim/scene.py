@@ -87,7 +87,12 @@ _XML = Template(r"""
     <default class="visual">
       <geom contype="0" conaffinity="0" group="1" mass="0"/>
     </default>
-    <!-- landing-gear feet: the only parts of the quadrotor that touch anything -->
+    <!-- the airframe (plate, arms, legs, rotor discs): collides with the ground and the AGV
+         (a vehicle that tips over rests on its frame; mass 0: the inertia is given) -->
+    <default class="airframe">
+      <geom contype="1" conaffinity="1" group="1" mass="0" friction="0.9 0.01 0.001"/>
+    </default>
+    <!-- landing-gear feet: what touches down in a normal landing (the lowest parts) -->
     <default class="foot">
       <geom type="sphere" size="0.015" contype="1" conaffinity="1" mass="0" friction="0.9 0.01 0.001"
             rgba="0.1 0.1 0.1 1" group="1"/>
@@ -110,16 +115,16 @@ _XML = Template(r"""
       <!-- Table I: m [kg]; diagonal inertia (Jx, Jy, Jz) [kg m^2] (Jy: see params.py) -->
       <inertial pos="0 0 0" mass="$mass" diaginertia="$Jx $Jy $Jz"/>
       <!-- centre plate 0.14 x 0.14 x 0.03 m -->
-      <geom class="visual" type="box" size="0.07 0.07 0.015" material="frame"/>
+      <geom class="airframe" type="box" size="0.07 0.07 0.015" material="frame"/>
       <!-- two arms along the diagonals, half length = arm length $arm m -->
-      <geom class="visual" type="box" size="$arm 0.012 0.008" euler="0 0 0.785398" material="frame"/>
-      <geom class="visual" type="box" size="$arm 0.012 0.008" euler="0 0 -0.785398" material="frame"/>
+      <geom class="airframe" type="box" size="$arm 0.012 0.008" euler="0 0 0.785398" material="frame"/>
+      <geom class="airframe" type="box" size="$arm 0.012 0.008" euler="0 0 -0.785398" material="frame"/>
 $rotors
       <!-- landing gear: four feet $leg m below the centre of mass, 0.14 m apart -->
-      <geom class="visual" type="capsule" fromto="0.07 0.07 0 0.10 0.10 -$leg" size="0.006" material="frame"/>
-      <geom class="visual" type="capsule" fromto="-0.07 0.07 0 -0.10 0.10 -$leg" size="0.006" material="frame"/>
-      <geom class="visual" type="capsule" fromto="0.07 -0.07 0 0.10 -0.10 -$leg" size="0.006" material="frame"/>
-      <geom class="visual" type="capsule" fromto="-0.07 -0.07 0 -0.10 -0.10 -$leg" size="0.006" material="frame"/>
+      <geom class="airframe" type="capsule" fromto="0.07 0.07 0 0.10 0.10 -$leg" size="0.006" material="frame"/>
+      <geom class="airframe" type="capsule" fromto="-0.07 0.07 0 -0.10 0.10 -$leg" size="0.006" material="frame"/>
+      <geom class="airframe" type="capsule" fromto="0.07 -0.07 0 0.10 -0.10 -$leg" size="0.006" material="frame"/>
+      <geom class="airframe" type="capsule" fromto="-0.07 -0.07 0 -0.10 -0.10 -$leg" size="0.006" material="frame"/>
       <geom class="foot" name="foot1" pos="0.10 0.10 -$leg"/>
       <geom class="foot" name="foot2" pos="-0.10 0.10 -$leg"/>
       <geom class="foot" name="foot3" pos="0.10 -0.10 -$leg"/>
@@ -204,7 +209,7 @@ def build_mjcf(params: MultirotorParams = TABLE_I, physics_hz: float = 1000.0,
         rotors.append(
             f'      <!-- rotor {i}: hub at ({_fmt(p[:2])}) m, spins {spin} seen from above -->\n'
             f'      <site name="rotor{i}" pos="{_fmt(p)} " size="0.01" group="3"/>\n'
-            f'      <geom class="visual" type="cylinder" size="0.127 0.004" pos="{_fmt(p + [0, 0, 0.03])}" '
+            f'      <geom class="airframe" type="cylinder" size="0.127 0.004" pos="{_fmt(p + [0, 0, 0.03])}" '
             f'material="prop"/>')
         actuators.append(
             f'    <!-- rotor {i}: thrust [N] in 0..{params.max_rotor_thrust_N:g}; yaw torque '
