@@ -43,7 +43,7 @@ import pandas as pd
 
 __all__ = ["REQUIRED_COLUMNS", "IMAGE_COLUMNS", "TARGET_COLUMNS", "OPTIONAL_COLUMNS", "UNITS",
            "FlightLog", "LogError", "load_log", "save_log", "validate_frame", "validate_meta",
-           "sidecar_path", "QUAT_NORM_TOL"]
+           "validate_units", "sidecar_path", "QUAT_NORM_TOL", "DT_TOL", "HOVER_RATIO_RANGE"]
 
 REQUIRED_COLUMNS = ("t", "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz",
                     "wx", "wy", "wz", "thrust", "mx", "my", "mz")
@@ -59,6 +59,11 @@ UNITS = {"t": "s", "x": "m", "y": "m", "z": "m", "vx": "m/s", "vy": "m/s", "vz":
 
 #: Largest accepted deviation of |q| from 1.
 QUAT_NORM_TOL = 1e-3
+#: The sidecar's ``dt`` must be within this factor of the median step of ``t``.
+DT_TOL = 1.5
+#: Accepted range of the median of thrust / (mass g) over the rows with thrust > 0: a flying
+#: multirotor hovers near 1; far outside means a unit error (mass in grams, thrust normalised).
+HOVER_RATIO_RANGE = (0.2, 5.0)
 
 _REQUIRED_META = {"mass": "kg", "inertia": "kg m^2 (list [Jx, Jy, Jz])", "g": "m/s^2",
                   "dt": "s"}
@@ -84,6 +89,7 @@ class FlightLog:
     def __post_init__(self) -> None:
         validate_frame(self.data)
         validate_meta(self.meta, has_image=self.has_image)
+        validate_units(self.data, self.meta)
 
     # -- convenience views -------------------------------------------------------------
     @property
@@ -217,6 +223,11 @@ def validate_frame(df: pd.DataFrame) -> None:
         i = int(np.argmax(err > QUAT_NORM_TOL))
         raise LogError(f"columns 'qw qx qy qz' must be a unit quaternion: |q| = "
                        f"{np.linalg.norm(q[i]):.6f} at {_fmt_row(i)} (tolerance {QUAT_NORM_TOL})")
+    partial_target = [c for c in TARGET_COLUMNS if c in df.columns]
+    if partial_target and len(partial_target) != len(TARGET_COLUMNS):
+        absent = [c for c in TARGET_COLUMNS if c not in df.columns]
+        raise LogError("target columns must come as a full set tx ty tz [m] tvx tvy [m/s]; "
+                       "missing: " + ", ".join(absent))
     if "visible" in df.columns:
         vis = df["visible"].to_numpy(dtype=float)
         bad = ~np.isin(vis, (0.0, 1.0))
@@ -249,6 +260,32 @@ def validate_meta(meta: Any, has_image: bool = False) -> None:
                 unit = {**_REQUIRED_META, **_CAMERA_META}[key]
                 raise LogError(f"sidecar key '{key}' [{unit}] must be a positive finite number, "
                                f"got {meta[key]!r}")
+
+
+def validate_units(df: pd.DataFrame, meta: dict[str, Any]) -> None:
+    """Cross-check the table against the sidecar for unit errors; raise :class:`LogError`.
+
+    * the sidecar's ``dt`` [s] against the median step of ``t`` [s] (catches ``t`` in ms, or a
+      wrong ``dt``), within a factor :data:`DT_TOL`;
+    * the median of ``thrust / (mass g)`` over rows with positive thrust within
+      :data:`HOVER_RATIO_RANGE` (catches mass in grams, or a normalised thrust column).
+    """
+    t = df["t"].to_numpy(dtype=float)
+    step = float(np.median(np.diff(t)))
+    dt = float(meta["dt"])
+    if not (dt / DT_TOL <= step <= dt * DT_TOL):
+        raise LogError(f"column 't' [s] advances by a median {step:g} per row but the sidecar's "
+                       f"'dt' [s] is {dt:g}: is 't' in seconds (not ms or us), and 'dt' right?")
+    thrust = df["thrust"].to_numpy(dtype=float)
+    flying = thrust > 0
+    if flying.sum() >= 2:
+        ratio = float(np.median(thrust[flying])) / (float(meta["mass"]) * float(meta["g"]))
+        lo, hi = HOVER_RATIO_RANGE
+        if not lo <= ratio <= hi:
+            raise LogError(f"column 'thrust' [N] has a median {np.median(thrust[flying]):.4g} N, "
+                           f"{ratio:.3g} times the sidecar's weight mass * g = "
+                           f"{meta['mass']} kg * {meta['g']} m/s^2 (expected about 1 in flight): "
+                           f"is 'mass' in kg and 'thrust' in newtons (not normalised)?")
 
 
 def _read_table(path: Path) -> pd.DataFrame:

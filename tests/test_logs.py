@@ -79,3 +79,48 @@ def test_sidecar_errors(log, tmp_path):
     sidecar_path(p).write_text("{not json")
     with pytest.raises(LogError, match="not valid JSON"):
         load_log(p)
+
+
+def test_unit_errors_are_named(log, tmp_path):
+    # t in milliseconds
+    p = _bad(tmp_path, log, lambda d: d.assign(t=d["t"] * 1000.0))
+    with pytest.raises(LogError, match=r"'t' \[s\].*ms"):
+        load_log(p)
+    # a sidecar dt that does not match the rows
+    p = _bad(tmp_path, log, mutate_meta=lambda m: {**m, "dt": 0.5})
+    with pytest.raises(LogError, match=r"'dt' \[s\] is 0.5"):
+        load_log(p)
+    # mass in grams
+    p = _bad(tmp_path, log, mutate_meta=lambda m: {**m, "mass": 1500.0})
+    with pytest.raises(LogError, match=r"'thrust' \[N\].*'mass' in kg"):
+        load_log(p)
+    # normalised thrust (0..1) instead of newtons
+    p = _bad(tmp_path, log, lambda d: d.assign(thrust=d["thrust"] / 32.0))
+    with pytest.raises(LogError, match=r"not normalised"):
+        load_log(p)
+    # an incomplete target set
+    p = _bad(tmp_path, log, lambda d: d.drop(columns=["tvx", "tvy"]))
+    with pytest.raises(LogError, match=r"missing: tvx, tvy"):
+        load_log(p)
+
+
+def test_simulate_refuses_to_overwrite_and_checks_the_folder_first(tmp_path, capsys):
+    from pinnvs.cli import main
+
+    out = tmp_path / "run.parquet"
+    args = ["simulate", "--duration", "0.5", "--no-progress", "--out", str(out)]
+    assert main(args) == 0
+    before = out.read_bytes(), sidecar_path(out).read_text()
+    assert main(args) == 2                                   # refused, nothing flown
+    assert "exists" in capsys.readouterr().err
+    assert (out.read_bytes(), sidecar_path(out).read_text()) == before
+    # a sidecar left by another log of the same stem is protected too
+    other = tmp_path / "run.csv"
+    assert main(["simulate", "--duration", "0.5", "--no-progress", "--out", str(other)]) == 2
+    assert not other.exists()
+    assert main(args + ["--force", "--seed", "1"]) == 0      # replaced on request
+    blocked = tmp_path / "file"
+    blocked.write_text("not a folder")
+    assert main(["simulate", "--duration", "0.5", "--no-progress",
+                 "--out", str(blocked / "x.parquet")]) == 2
+    assert "cannot write" in capsys.readouterr().err

@@ -22,6 +22,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from .explain import diagnose
+    for out in filter(None, (args.json_out, args.report)):   # fail before the analysis
+        try:
+            (Path(out) if out == args.report else Path(out).parent).mkdir(parents=True,
+                                                                          exist_ok=True)
+        except OSError as exc:
+            print(f"diagnose: cannot write {out}: {exc}", file=sys.stderr)
+            return 2
     try:
         log = load_log(args.log, args.meta)
         d = diagnose(log, library=args.effects, smooth_s=args.smooth)

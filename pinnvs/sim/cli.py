@@ -14,11 +14,15 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import tempfile
+from pathlib import Path
 
 # before anything imports mujoco: headless rendering (the CLI imports every command module)
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
+
+from ..logs import sidecar_path
 
 __all__ = ["add_arguments", "run", "summarize"]
 
@@ -43,6 +47,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--log-hz", type=float, default=50.0, help="log rate [Hz] (default 50)")
     p.add_argument("--out", required=True, help="log file, .parquet or .csv")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite an existing log and sidecar (default: refuse)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -61,6 +67,20 @@ def run(args: argparse.Namespace) -> int:
 
     if not str(args.out).lower().endswith((".parquet", ".csv")):
         print(f"error: --out must end in .parquet or .csv, got {args.out}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    sidecar = sidecar_path(out)
+    existing = [p for p in (out, sidecar) if p.exists()]
+    if existing and not args.force:
+        print(f"error: {', '.join(map(str, existing))} exists; nothing was flown or overwritten "
+              f"(use --force to replace it)", file=sys.stderr)
+        return 2
+    try:   # fail before a long flight, not after it
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out.parent, prefix=".pinnvs-write-test-"):
+            pass
+    except OSError as exc:
+        print(f"error: cannot write to {out.parent}: {exc}", file=sys.stderr)
         return 2
     try:
         log = fly(trajectory=args.trajectory, radius_m=args.radius, speed_mps=args.speed,
