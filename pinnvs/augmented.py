@@ -61,7 +61,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .camera import interaction_matrix, interaction_rows, pixel_motion, project
-from .frames import R_BODY_CAM_NOMINAL, euler_to_rotmat
+from .frames import R_BODY_CAM_NOMINAL, euler_to_rotmat, zyx_rotation
 from .nominal import nominal_accelerations
 from .params import CAMERA, TABLE_I, MultirotorParams
 from .symbolic import NUMPY, backend_of, rk4
@@ -157,13 +157,9 @@ _C2 = [[_R_BC[0][0], _R_BC[1][0]], [_R_BC[0][1], _R_BC[1][1]]]    # body xy -> c
 
 
 def rotation_world_body(be, phi, theta, psi):
-    """``R = Rz(psi) Ry(theta) Rx(phi)`` (body -> world) as a nested list, any backend."""
-    cf, sf = be.cos(phi), be.sin(phi)
-    ct, st = be.cos(theta), be.sin(theta)
-    cp, sp = be.cos(psi), be.sin(psi)
-    return [[cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
-            [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
-            [-st, ct * sf, ct * cf]]
+    """``R = Rz(psi) Ry(theta) Rx(phi)`` (body -> world) as a nested list, any backend
+    (:func:`pinnvs.frames.zyx_rotation` with the backend's ``cos``/``sin``)."""
+    return zyx_rotation(be.cos, be.sin, phi, theta, psi)
 
 
 def r_cam_uav(be, psi):

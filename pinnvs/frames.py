@@ -16,7 +16,7 @@ import numpy as np
 
 __all__ = [
     "quat_normalize", "quat_multiply", "quat_conjugate", "quat_to_rotmat", "rotmat_to_quat",
-    "euler_to_rotmat", "rotmat_to_euler", "euler_to_quat", "quat_to_euler", "skew",
+    "zyx_rotation", "euler_to_rotmat", "rotmat_to_euler", "euler_to_quat", "quat_to_euler", "skew",
     "ENU_TO_NED", "FLU_TO_FRD", "enu_to_ned", "ned_to_enu", "flu_to_frd", "frd_to_flu",
     "quat_enu_flu_to_ned_frd", "quat_ned_frd_to_enu_flu",
 ]
@@ -86,16 +86,24 @@ def rotmat_to_quat(R: np.ndarray) -> np.ndarray:
     return quat_normalize(np.array(q))
 
 
+def zyx_rotation(cos, sin, phi, theta, psi) -> list[list]:
+    """``R = Rz(psi) Ry(theta) Rx(phi)`` as a nested list, for any array library.
+
+    The one place of the Z-Y-X rotation: ``cos``/``sin`` are the library's functions (NumPy,
+    CasADi, torch), so the same formula serves :func:`euler_to_rotmat` and the symbolic models
+    (:func:`pinnvs.augmented.rotation_world_body`).
+    """
+    cf, sf = cos(phi), sin(phi)
+    ct, st = cos(theta), sin(theta)
+    cp, sp = cos(psi), sin(psi)
+    return [[cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
+            [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
+            [-st, ct * sf, ct * cf]]
+
+
 def euler_to_rotmat(phi: float, theta: float, psi: float) -> np.ndarray:
-    """``R = Rz(psi) Ry(theta) Rx(phi)`` (roll phi, pitch theta, yaw psi) [rad]."""
-    cf, sf = np.cos(phi), np.sin(phi)
-    ct, st = np.cos(theta), np.sin(theta)
-    cp, sp = np.cos(psi), np.sin(psi)
-    return np.array([
-        [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
-        [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
-        [-st, ct * sf, ct * cf],
-    ])
+    """``R = Rz(psi) Ry(theta) Rx(phi)`` (roll phi, pitch theta, yaw psi) [rad], body->world."""
+    return np.array(zyx_rotation(np.cos, np.sin, phi, theta, psi), dtype=float)
 
 
 def rotmat_to_euler(R: np.ndarray) -> np.ndarray:
