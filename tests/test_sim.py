@@ -251,3 +251,25 @@ def test_airframe_reach_is_inside_the_contact_ceiling():
     assert len(geoms) > 4                        # more than the four feet collide
     reach = max(np.linalg.norm(m.geom_pos[g]) + m.geom_rbound[g] for g in geoms)
     assert reach < p.geometry.leg_drop_m + p.contact_margin_m
+
+
+def test_height_for_ground_effect_is_over_the_surface_beneath():
+    """Over the AGV's deck the effects see the deck, not the floor (ground effect at landing)."""
+    import mujoco
+
+    from pinnvs.effects import make_effect
+    from pinnvs.sim.plant import Plant
+    from pinnvs.sim.trajectories import make_trajectory
+
+    plant = Plant(agv_trajectory=make_trajectory("circle", radius_m=1.0, speed_mps=1e-4),
+                  effects=[make_effect("ground_effect")])
+    top = plant.geometry.agv_top_m
+    gains = {}
+    for where, xy in (("deck", (1.0, 0.0)), ("floor", (3.0, 0.0))):
+        plant.reset(p_world=(*xy, 0.8))
+        mujoco.mj_forward(plant.model, plant.data)
+        s = plant.truth()
+        gains[where] = s.height_agl_m
+    assert abs(gains["deck"] - (0.8 - top)) < 1e-6
+    assert abs(gains["floor"] - 0.8) < 1e-6
+    plant.close()

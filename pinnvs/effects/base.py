@@ -50,7 +50,8 @@ class TruthState:
         w_body: angular rate [rad/s], (3,).
         rotor_thrust_N: thrust each rotor currently produces [N], (4,).
         thrust_cmd_N: collective thrust commanded [N].
-        height_agl_m: height of the body origin above the ground plane [m].
+        height_agl_m: height of the body origin above the surface straight beneath it (the
+            ground, or the AGV's deck when over it) [m].
         dt: physics step [s].
     """
 

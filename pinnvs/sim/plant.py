@@ -167,6 +167,8 @@ class Plant:
         self.data = mujoco.MjData(self.model)
         m = self.model
         self._quad = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "quad")
+        self._down = np.array([0.0, 0.0, -1.0])
+        self._ray_geom = np.zeros(1, dtype=np.int32)
         self._agv_mocap = int(m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "agv")])
         self._cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "down")
         self._range_adr = int(m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "range")])
@@ -401,14 +403,32 @@ class Plant:
         mujoco.mju_quat2Mat(R, self.data.qpos[3:7])
         return R.reshape(3, 3)
 
+    #: Below this height of the centre of mass [m] the height over the surface beneath is ray
+    #: cast (ground or the AGV's deck); above it, it is the height over the ground plane
+    #: (ground effect there is < 0.03 % for 10-inch rotors, and nothing else reads it).
+    SURFACE_RAY_BELOW_M = 2.0
+
+    def height_over_surface_m(self) -> float:
+        """Height of the centre of mass over the surface straight beneath it [m] (truth).
+
+        A ray cast along world -z from the centre of mass, ignoring the vehicle's own geoms,
+        so that ground effect over the AGV's deck sees the deck, not the floor."""
+        d = self.data
+        z = float(d.qpos[2])
+        if z >= self.SURFACE_RAY_BELOW_M:
+            return z
+        dist = mujoco.mj_ray(self.model, d, d.qpos[0:3], self._down, None, 1, self._quad,
+                             self._ray_geom)
+        return float(dist) if 0.0 <= dist < z + 1e-9 else z
+
     def truth(self) -> TruthState:
         """The simulator's truth now (for effects and for logs of the target; never a controller)."""
         d = self.data
         return TruthState(t=float(d.time), p_world=d.qpos[0:3].copy(), v_world=d.qvel[0:3].copy(),
                           R_world_body=self._R_world_body(), w_body=d.qvel[3:6].copy(),
                           rotor_thrust_N=np.array(self.rotor_thrust_N, dtype=float),
-                          thrust_cmd_N=self.thrust_cmd_N, height_agl_m=float(d.qpos[2]),
-                          dt=self.dt)
+                          thrust_cmd_N=self.thrust_cmd_N,
+                          height_agl_m=self.height_over_surface_m(), dt=self.dt)
 
     def attitude_rates(self) -> tuple[list[float], list[float]]:
         """``(q_wb [qw, qx, qy, qz], w_body [rad/s])`` as floats for the 250 Hz inner loop: the
