@@ -93,9 +93,23 @@ def test_inprocess_rules_setpoints_and_refusals():
 
 
 def _pid_flight(fc, duration_s=8.0):
-    traj = make_trajectory("lemniscate", radius_m=1.0, speed_mps=0.5)
-    log = fly_offboard(fc, ImagePID(altitude_m=4.0), duration_s, trajectory=traj)
-    return log
+    # no trajectory: the companion gets frames and AGV odometry from the world's channel
+    return fly_offboard(fc, ImagePID(altitude_m=4.0), duration_s)
+
+
+def _nominal_pixels(log, path) -> np.ndarray:
+    """The nominal pinhole projection of the true marker (the test knows the AGV's path) from
+    the logged pose: (N, 4, 2) [px]."""
+    from pinnvs.logs import FlightLog
+    from pinnvs.sim.vision import projected_corners_for_log
+    meta = dict(log.meta, trajectory={"name": path.name, "radius_m": path.radius_m,
+                                      "speed_mps": path.speed_mps})
+    return projected_corners_for_log(FlightLog(log.data, meta))
+
+
+def _pixels(log) -> np.ndarray:
+    from pinnvs.logs import IMAGE_COLUMNS
+    return log.data[list(IMAGE_COLUMNS)].to_numpy().reshape(-1, 4, 2)
 
 
 def _tracking_rms(log, after_s=3.0) -> float:
@@ -105,10 +119,13 @@ def _tracking_rms(log, after_s=3.0) -> float:
     return float(np.sqrt(np.mean(e[t > after_s] ** 2)))
 
 
-def _inprocess_pid_log(seed=0):
+def _inprocess_pid_log(seed=0, **kw):
     with InProcessFlight(start_altitude_m=4.0, trajectory="lemniscate", radius_m=1.0,
-                         agv_speed_mps=0.5, seed=seed) as fc:
+                         agv_speed_mps=0.5, seed=seed, **kw) as fc:
         return _pid_flight(fc)
+
+
+LEMNISCATE = make_trajectory("lemniscate", radius_m=1.0, speed_mps=0.5)
 
 
 def test_inprocess_pid_flight_is_deterministic_and_tracks():
@@ -117,6 +134,15 @@ def test_inprocess_pid_flight_is_deterministic_and_tracks():
     assert len(a) == 400
     assert a.data["visible"].mean() >= 0.95
     assert _tracking_rms(a) <= 0.5
+    # perfect estimator, no camera effect: the world's frames are the nominal projection from
+    # the logged pose at the row's time, and the AGV odometry is the path
+    uv, ref = _pixels(a), _nominal_pixels(a, LEMNISCATE)
+    vis = a.data["visible"].to_numpy() == 1
+    assert np.abs(uv[vis] - ref[vis]).max() < 1e-6
+    t = a.data["t"].to_numpy()
+    np.testing.assert_allclose(a.data[["tx", "ty"]].to_numpy(),
+                               np.array([LEMNISCATE.position(x) for x in t]), atol=1e-9)
+    assert a.meta["target"] == "AGV odometry" and "world side" in a.meta["camera"]
 
 
 # -- MAVLink over UDP ----------------------------------------------------------------------------
@@ -259,14 +285,21 @@ def test_autopilot_counts_and_drops_malformed_datagrams():
         ap.plant.close()
 
 
+NOISE = "pixel_noise:sigma_px=0.5"
+
+
 @pytest.mark.timeout(180)
 def test_pid_flight_through_mavlink_on_loopback():
+    # pixel noise is switched on in the world (the autopilot process): it must show up in the
+    # pixels the companion logged, which came over the camera channel
     fc = MavlinkFlight.spawn(speed=1.0, start_altitude_m=4.0, trajectory="lemniscate",
-                             radius_m=1.0, agv_speed_mps=0.5)
+                             radius_m=1.0, agv_speed_mps=0.5, effects=[NOISE])
     try:
         log = _pid_flight(fc)
         tel = fc.wait(0.1)
         assert tel.mode is Px4Mode.HOLD and tel.armed and not tel.failsafe
+        cam = fc.camera_link()
+        assert cam.frames_in >= 400 and cam.bad_datagrams == 0
     finally:
         fc.close()
     d = log.data
@@ -279,9 +312,16 @@ def test_pid_flight_through_mavlink_on_loopback():
     assert d[["mx", "my"]].abs().max().max() > 1e-3
     # the log is a valid log of the project's schema, and the in-process flight of the same
     # task tracks as well (the two backends fly the same autopilot)
-    ref = _inprocess_pid_log()
+    ref = _inprocess_pid_log(effects=[NOISE])
     assert abs(_tracking_rms(log) - _tracking_rms(ref)) < 0.1
-    assert log.meta["backend"] == "MavlinkFlight"
+    assert log.meta["backend"] == "MavlinkFlight" and "over UDP" in log.meta["camera"]
+    # the logged pixels are the world's noisy frames of that instant: their scatter about the
+    # nominal projection from the logged pose is the 0.5 px noise (a stale frame would add to it)
+    vis = d["visible"].to_numpy() == 1
+    res = (_pixels(log) - _nominal_pixels(log, LEMNISCATE))[vis]
+    assert 0.42 <= res.std() <= 0.6 and abs(res.mean()) < 0.1
+    np.testing.assert_allclose(d[["tx", "ty"]].to_numpy(),
+                               np.array([LEMNISCATE.position(x) for x in d["t"]]), atol=1e-6)
 
 
 def test_offboard_log_round_trip(tmp_path):
@@ -290,27 +330,6 @@ def test_offboard_log_round_trip(tmp_path):
     back = load_log(path)
     pd.testing.assert_frame_equal(back.data, log.data, check_dtype=False)
     assert back.meta["f"] == pytest.approx(TABLE_I.camera.f_px)
-
-
-def test_companion_camera_matches_the_simulators_projected_camera():
-    from pinnvs.px4.companion import TelemetryCamera
-    from pinnvs.sim.vision import ProjectedCamera
-    traj = make_trajectory("cardioid", radius_m=1.0, speed_mps=0.5)
-    with InProcessFlight(start_altitude_m=3.0, trajectory="cardioid") as fc:
-        fc.connect()
-        stream_for(fc, 1.1)
-        fc.start_offboard()
-        cam_c = TelemetryCamera(traj)
-        cam_s = ProjectedCamera(fc.ap.plant)
-        n_seen = 0
-        for k in range(5):
-            tel = stream_for(fc, 0.3, thrust_N=HOVER, euler_rad=[0.05 * k, -0.04 * k, 0.3])
-            a, b = cam_c.observe(tel), cam_s.observe()
-            assert a.visible == b.visible
-            if a.visible:
-                n_seen += 1
-                np.testing.assert_allclose(a.uv_px, b.uv_px, atol=1e-9)
-        assert n_seen >= 3
 
 
 def test_inprocess_take_off_hold_land_and_auto_disarm():

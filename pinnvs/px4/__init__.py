@@ -12,6 +12,9 @@
   (the frame conversions themselves are :mod:`pinnvs.frames`);
 * :mod:`pinnvs.px4.position` -- the position cascade PX4 flies its HOLD and LAND modes with;
 * :mod:`pinnvs.px4.companion` -- fly a ``pinnvs`` controller in offboard and log the flight.
+* :mod:`pinnvs.px4.camera_link` -- the world's camera and the AGV's odometry, made on the
+  simulator side from the truth and sent to the companion on their own channel (UDP on
+  127.0.0.1 or in-process), never through the autopilot.
 
 Submodules are imported on use (the simulator needs ``MUJOCO_GL`` before MuJoCo loads).
 """

@@ -19,8 +19,15 @@ checksum, truncated frames and messages with out-of-range fields are counted and
 Clock: the autopilot's time is the simulator's. The process runs it in step with wall time
 times ``speed`` (1 = real time); every PX4 timeout is measured on this clock.
 
+The world's camera is not the autopilot's: the process also owns the simulated world's camera
+and the AGV's odometry (:class:`~pinnvs.px4.camera_link.WorldCamera`, made from the plant's
+truth with the true camera and its effects) and streams them on a UDP channel of their own
+(:class:`~pinnvs.px4.camera_link.UdpCameraServer`), the stand-in for the webcam's cable to the
+companion computer and the ground vehicle's radio. The autopilot's loops never read them.
+
 Run it as ``python -m pinnvs.px4.autopilot --port 0`` (0: pick a free port); its first line
-on stdout is ``pinnvs-autopilot listening on 127.0.0.1:PORT``.
+on stdout is ``pinnvs-autopilot listening on 127.0.0.1:PORT camera 127.0.0.1:CPORT MODE HZ``
+(without the camera part under ``--camera none``).
 """
 from __future__ import annotations
 
@@ -127,6 +134,12 @@ class Autopilot:
         self.mean_thrust_N = 0.0
         self.mean_moments_body_Nm = np.zeros(3)
         self._sum_thrust, self._sum_moments = 0.0, np.zeros(3)
+        #: the world's own devices stepped with the simulation (the camera and the AGV's
+        #: odometry, :class:`pinnvs.px4.camera_link.WorldCamera`): called after every tick.
+        #: The autopilot calls them and never reads what they make.
+        self.after_tick: list = []
+        #: the :class:`~pinnvs.px4.camera_link.WorldCamera` of this simulated world, if any
+        self.world_camera = None
         self.meas = plant.measure()
 
     # -- starting states ---------------------------------------------------------------------
@@ -137,6 +150,7 @@ class Autopilot:
         for _ in range(int(round(settle_s / self.dt_inner))):
             self.plant.step(0.0, np.zeros(3), self.dt_inner)
         self.meas = self.plant.measure()
+        self._restart_world()
 
     def reset_in_air(self, p_world=(0.0, 0.0, 2.0), yaw_rad: float = 0.0) -> None:
         """Start hovering at ``p_world``, armed, in HOLD: as if it had taken off already (saves
@@ -146,6 +160,11 @@ class Autopilot:
         self.commander.request_arm(t, True)
         self.commander.request_mode(t, Px4Mode.HOLD)
         self.meas = self.plant.measure()
+        self._restart_world()
+
+    def _restart_world(self) -> None:
+        if self.world_camera is not None:
+            self.world_camera.restart()
 
     # -- inputs ------------------------------------------------------------------------------
     @property
@@ -226,6 +245,8 @@ class Autopilot:
             self.mean_thrust_N = self._sum_thrust / self.outer_every
             self.mean_moments_body_Nm = self._sum_moments / self.outer_every
             self._sum_thrust, self._sum_moments = 0.0, np.zeros(3)
+        for hook in self.after_tick:
+            hook()
 
     def outer_period_ended(self) -> bool:
         """True right after the tick that closed an outer-loop period (telemetry is due)."""
@@ -286,7 +307,8 @@ class MavlinkAutopilot:
     HEARTBEAT_HZ = 1.0
 
     def __init__(self, autopilot: Autopilot, port: int = 0, host: str = LOOPBACK,
-                 speed: float = 1.0, system_id: int = 1, component_id: int = 1):
+                 speed: float = 1.0, system_id: int = 1, component_id: int = 1,
+                 camera_port: int | None = None):
         if not speed > 0:
             raise ValueError(f"speed (simulated s per wall s) must be > 0, got {speed!r}")
         self.ap = autopilot
@@ -307,6 +329,12 @@ class MavlinkAutopilot:
         self._events_sent = 0
         self._last_state = None
         self._stop = False
+        #: the camera channel (:class:`~pinnvs.px4.camera_link.UdpCameraServer`): its own UDP
+        #: socket on 127.0.0.1, streaming the world's camera frames and the AGV's odometry
+        self.camera_server = None
+        if camera_port is not None and autopilot.world_camera is not None:
+            from .camera_link import UdpCameraServer
+            self.camera_server = UdpCameraServer(autopilot.world_camera, port=camera_port)
 
     # -- receiving ---------------------------------------------------------------------------
     def _drain(self) -> None:
@@ -510,10 +538,13 @@ class MavlinkAutopilot:
                     break
             target = t_start + (time.monotonic() - wall0) * self.speed
             n = 0
+            cam = self.camera_server
             while ap.t + 0.5 * dt <= target and n < 250:
                 self._drain()
-                ap.tick()
-                self._periodic()
+                if cam is not None:
+                    cam.drain()
+                ap.tick()                   # the world camera sends its frame in here,
+                self._periodic()            # before the telemetry of the same instant
                 n += 1
             wait = max(0.0, (ap.t + dt - target) / self.speed) if n < 250 else 0.0
             try:
@@ -524,6 +555,8 @@ class MavlinkAutopilot:
 
     def close(self) -> None:
         self.sock.close()
+        if self.camera_server is not None:
+            self.camera_server.close()
 
 
 # ==== the process =================================================================================
@@ -545,6 +578,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--effects", nargs="*", default=(),
                    help="physical effects NAME[:k=v,...] or a preset name, as for simulate")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--camera", choices=("projected", "rendered", "none"), default="projected",
+                   help="the world's camera, streamed on its own UDP channel (default "
+                        "projected; none: no camera channel)")
+    p.add_argument("--camera-hz", type=float, default=None,
+                   help="camera frame rate [Hz] (default 50 projected, 30 rendered)")
+    p.add_argument("--camera-port", type=int, default=0,
+                   help="UDP port of the camera channel on 127.0.0.1 (0: a free one)")
+    p.add_argument("--estimator-noise", choices=("none", "typical"), default="none",
+                   help="errors on the state estimate the autopilot reports "
+                        "(pinnvs.sim.plant.EstimatorNoise; default none)")
     p.add_argument("--com-of-loss-t", type=float, default=Px4Timing.com_of_loss_t,
                    help="COM_OF_LOSS_T [s]: setpoint silence before the failsafe (PX4: 1)")
     p.add_argument("--com-fail-act-t", type=float, default=Px4Timing.com_fail_act_t,
@@ -566,7 +609,8 @@ def _effects_from_args(specs, seed: int):
 def make_autopilot(start_altitude_m: float = 0.0, trajectory: str = "none", radius_m: float = 1.0,
                    agv_speed_mps: float = 0.5, effects=(), seed: int = 0,
                    timing: Px4Timing = Px4Timing(), params: MultirotorParams = TABLE_I,
-                   start_xy_m=None) -> Autopilot:
+                   start_xy_m=None, camera: str | None = "projected",
+                   camera_hz: float | None = None, estimator_noise=None) -> Autopilot:
     """Plant + autopilot, in the starting state asked for (ground or hovering).
 
     Args:
@@ -579,15 +623,33 @@ def make_autopilot(start_altitude_m: float = 0.0, trajectory: str = "none", radi
             :func:`pinnvs.sim.runner.fly` starts); on the ground, ``2 R + 1.5`` m south of the
             origin, clear of every path (all lie within ``2 R`` of the origin) and of the
             parked AGV.
+        camera: the world's camera, ``"projected"`` or ``"rendered"``
+            (:class:`~pinnvs.px4.camera_link.WorldCamera`, attached as
+            :attr:`Autopilot.world_camera` and stepped after every tick); ``None``: none.
+        camera_hz: its frame rate [Hz] (default 50 projected, 30 rendered).
+        estimator_noise: :class:`~pinnvs.sim.plant.EstimatorNoise`, ``"typical"`` or ``None``
+            (a perfect estimate): errors on what the autopilot measures and reports.
     """
-    from ..sim.plant import Plant
+    import os
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from ..sim.plant import EstimatorNoise, Plant
     traj = None
     if trajectory != "none":
         from ..sim.trajectories import make_trajectory
         traj = make_trajectory(trajectory, radius_m=radius_m, speed_mps=agv_speed_mps)
+    if isinstance(estimator_noise, str):
+        if estimator_noise not in ("none", "typical"):
+            raise ValueError(f"estimator_noise must be 'none', 'typical' or an EstimatorNoise, "
+                             f"got {estimator_noise!r}")
+        estimator_noise = EstimatorNoise.typical() if estimator_noise == "typical" else None
     plant = Plant(params=params, effects=_effects_from_args(effects, seed), seed=seed,
-                  agv_trajectory=traj)
+                  agv_trajectory=traj, estimator_noise=estimator_noise)
     ap = Autopilot(plant, params=params, timing=timing)
+    if camera is not None and camera != "none":
+        from .camera_link import WorldCamera
+        ap.world_camera = WorldCamera(plant, camera, camera_hz=camera_hz,
+                                      odometry_hz=ap.rates.outer_hz)
+        ap.after_tick.append(ap.world_camera.poll)
     agv0 = np.zeros(2) if traj is None else np.asarray(traj.position(0.0), dtype=float)
     if start_altitude_m > 0:
         xy = agv0 if start_xy_m is None else np.asarray(start_xy_m, dtype=float)
@@ -604,9 +666,16 @@ def run(args: argparse.Namespace) -> int:
     timing = Px4Timing(com_of_loss_t=args.com_of_loss_t, com_fail_act_t=args.com_fail_act_t,
                        com_disarm_land=args.com_disarm_land)
     ap = make_autopilot(args.start_altitude, args.trajectory, args.radius, args.agv_speed,
-                        args.effects, args.seed, timing, start_xy_m=args.start_xy)
-    server = MavlinkAutopilot(ap, port=args.port, speed=args.speed)
-    print(f"pinnvs-autopilot listening on {LOOPBACK}:{server.port}", flush=True)
+                        args.effects, args.seed, timing, start_xy_m=args.start_xy,
+                        camera=args.camera, camera_hz=args.camera_hz,
+                        estimator_noise=args.estimator_noise)
+    server = MavlinkAutopilot(ap, port=args.port, speed=args.speed,
+                              camera_port=args.camera_port)
+    line = f"pinnvs-autopilot listening on {LOOPBACK}:{server.port}"
+    if server.camera_server is not None:
+        line += (f" camera {LOOPBACK}:{server.camera_server.port} "
+                 f"{ap.world_camera.mode} {ap.world_camera.camera_hz:g}")
+    print(line, flush=True)
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     try:
         server.serve(args.duration, idle_exit_s=args.idle_exit)

@@ -6,13 +6,11 @@ On the paper's vehicle the controller runs on the Jetson Nano and talks to the P
 :class:`~pinnvs.control.base.Observation`, sends the controller's attitude (or rate) setpoint
 with its thrust, and writes a flight log in the project's schema.
 
-The camera is the companion's (a webcam on the Jetson, not a Pixhawk sensor), so the
-companion makes the image features itself: :class:`TelemetryCamera` projects the AGV
-marker's corners with the *nominal* pinhole camera (:mod:`pinnvs.sim.vision`'s
-:func:`~pinnvs.sim.vision.project_points_px`) from the telemetry pose and the AGV's path, the
-same path the autopilot's simulator drives. It is the projected camera of the simulator seen
-through telemetry; effects on the camera (focal error, tilt, pixel noise) are not applied on
-this path.
+The camera is the companion's (a webcam on the Jetson, not a Pixhawk sensor), but the image
+is of the world: the frames are made on the simulator's side, from the plant's true pose with
+the true camera and its effects, and reach the companion over their own channel, with the AGV's
+odometry (:mod:`pinnvs.px4.camera_link`; :meth:`FlightInterface.camera_link`). The companion
+never sees the AGV's path or the simulator's truth: only telemetry, frames and odometry.
 
 The sequence is PX4's: connect, arm if needed, stream a hold setpoint (current attitude,
 hover thrust) for more than a second as proof of life, switch to OFFBOARD, then fly the
@@ -26,60 +24,18 @@ import numpy as np
 import pandas as pd
 
 from ..control.base import Command, Controller, Observation
-from ..frames import R_BODY_CAM_NOMINAL, quat_to_rotmat
+from ..frames import R_BODY_CAM_NOMINAL
 from ..logs import FlightLog, IMAGE_COLUMNS, REQUIRED_COLUMNS, TARGET_COLUMNS
 from ..params import TABLE_I, MultirotorParams
-from ..sim.scene import GEOMETRY, SceneGeometry, marker_corners_marker_m
-from ..sim.vision import CameraFrame, project_points_px
+from ..sim.scene import GEOMETRY
+from ..sim.vision import CameraFrame
+from .camera_link import CameraLink
 from .interface import FlightInterface, Telemetry
 
-__all__ = ["TelemetryCamera", "observation_from_telemetry", "send_command", "fly_offboard",
+__all__ = ["observation_from_telemetry", "send_command", "fly_offboard",
            "record_telemetry", "LOG_COLUMNS"]
 
 LOG_COLUMNS = REQUIRED_COLUMNS + IMAGE_COLUMNS + ("visible", "depth") + TARGET_COLUMNS
-
-
-class TelemetryCamera:
-    """The nominal downward camera, emulated on the companion from telemetry.
-
-    Args:
-        trajectory: the AGV's path (:mod:`pinnvs.sim.trajectories`); ``None``: parked at the
-            origin, heading east (as the simulator parks it).
-        params: the nominal vehicle and camera.
-        geometry: camera mount and AGV height (:data:`pinnvs.sim.scene.GEOMETRY`).
-    """
-
-    def __init__(self, trajectory=None, params: MultirotorParams = TABLE_I,
-                 geometry: SceneGeometry = GEOMETRY):
-        self.trajectory = trajectory
-        self.params = params
-        self.geometry = geometry
-        self.t_body_cam_m = np.asarray(geometry.t_body_cam_m, dtype=float)
-        self._corners_m = marker_corners_marker_m(params.camera.marker_size_m)
-
-    def target(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
-        """AGV marker centre (3,) [m], velocity (2,) [m/s], heading [rad] at time ``t``."""
-        top = self.geometry.agv_top_m
-        if self.trajectory is None:
-            return np.array([0.0, 0.0, top]), np.zeros(2), 0.0
-        xy = self.trajectory.position(t)
-        return (np.array([xy[0], xy[1], top]), np.asarray(self.trajectory.velocity(t), float),
-                float(self.trajectory.heading(t)))
-
-    def observe(self, tel: Telemetry) -> CameraFrame:
-        """Corners (4, 2) [px] and visibility for the telemetry pose at ``tel.t``."""
-        c, _, yaw = self.target(tel.t)
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        corners = c + self._corners_m @ np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0, 0, 1.0]]).T
-        R_wb = quat_to_rotmat(tel.q_wb)
-        uv, Z = project_points_px(corners, R_wb @ R_BODY_CAM_NOMINAL,
-                                  tel.p_world + R_wb @ self.t_body_cam_m, self.params.camera.f_px)
-        cam = self.params.camera
-        inside = (np.all(Z > 0) and np.all(np.abs(uv[:, 0]) < 0.5 * cam.width_px)
-                  and np.all(np.abs(uv[:, 1]) < 0.5 * cam.height_px))
-        if not inside:
-            return CameraFrame(tel.t, np.full((4, 2), np.nan), False)
-        return CameraFrame(tel.t, uv, True)
 
 
 def observation_from_telemetry(tel: Telemetry, frame: CameraFrame, params: MultirotorParams,
@@ -109,9 +65,9 @@ def send_command(flight: FlightInterface, cmd: Command) -> None:
 
 
 def fly_offboard(flight: FlightInterface, controller: Controller, duration_s: float,
-                 trajectory=None, params: MultirotorParams = TABLE_I, prestream_s: float = 1.2,
-                 end: str = "hold", progress: bool = False, source: str = "pinnvs.px4"
-                 ) -> FlightLog:
+                 camera: CameraLink | None = None, params: MultirotorParams = TABLE_I,
+                 prestream_s: float = 1.2, end: str = "hold", progress: bool = False,
+                 source: str = "pinnvs.px4", t_body_cam_m=None) -> FlightLog:
     """Fly ``controller`` in OFFBOARD for ``duration_s`` [s] of vehicle time; return the log.
 
     Args:
@@ -119,8 +75,11 @@ def fly_offboard(flight: FlightInterface, controller: Controller, duration_s: fl
         controller: a :class:`~pinnvs.control.base.Controller` returning attitude or rate
             commands (e.g. :class:`pinnvs.control.pid.ImagePID`), called at its ``rate_hz``.
         duration_s: time in OFFBOARD [s].
-        trajectory: the AGV's path, for the companion-side camera (:class:`TelemetryCamera`).
+        camera: the camera channel (:class:`~pinnvs.px4.camera_link.CameraLink`); default
+            ``flight.camera_link()``, the simulated world's camera and AGV odometry.
         params: the nominal vehicle (what the controller and the log's sidecar are told).
+        t_body_cam_m: the nominal camera position in the body frame [m] (default: the
+            simulator's nominal mount, :data:`pinnvs.sim.scene.GEOMETRY`).
         prestream_s: proof-of-life streaming before OFFBOARD [s] (PX4 needs > 1 s at >= 2 Hz).
         end: ``"hold"`` (switch to HOLD), ``"land"`` or ``"none"`` (stay in OFFBOARD; the
             failsafe takes over one second after the setpoints stop).
@@ -129,15 +88,19 @@ def fly_offboard(flight: FlightInterface, controller: Controller, duration_s: fl
 
     The log has one row per controller tick: the telemetry state at ``t``, the autopilot's
     mean thrust and moments over ``[t, t + dt)`` (what the actuators were asked for), the
-    features the controller saw, the range (``depth``) and the AGV's marker (``t*``).
+    features the controller saw (the latest frame at ``t``), the range (``depth``) and the
+    AGV's marker (``t*``) from its odometry (NaN until the first reading).
     """
     if end not in ("hold", "land", "none"):
         raise ValueError(f"end must be 'hold', 'land' or 'none', got {end!r}")
     if not duration_s > 0:
         raise ValueError(f"duration_s [s] must be > 0, got {duration_s!r}")
     dt = 1.0 / controller.rate_hz
-    camera = TelemetryCamera(trajectory, params)
+    t_body_cam = np.asarray(GEOMETRY.t_body_cam_m if t_body_cam_m is None else t_body_cam_m,
+                            dtype=float)
     flight.connect()
+    if camera is None:
+        camera = flight.camera_link()
     tel = flight.telemetry()
     if not tel.armed:
         flight.arm()
@@ -161,14 +124,16 @@ def fly_offboard(flight: FlightInterface, controller: Controller, duration_s: fl
                 rows.append(pending)
             if len(rows) == n:
                 break
-            frame = camera.observe(tel)
-            obs = observation_from_telemetry(tel, frame, params, camera.t_body_cam_m)
+            frame = camera.frame(tel.t)
+            obs = observation_from_telemetry(tel, frame, params, t_body_cam)
             cmd = controller.update(obs)
             send_command(flight, cmd)
-            c, vt, _ = camera.target(tel.t)
+            odo = camera.odometry(tel.t)
+            target = ([math.nan] * 5 if odo is None
+                      else [*odo.p_world.tolist(), *odo.v_world_xy.tolist()])
             pending = [tel.t, *tel.p_world, *tel.v_world, *tel.q_wb, *tel.w_body,
                        0.0, 0.0, 0.0, 0.0, *frame.uv_px.ravel(), float(frame.visible),
-                       tel.range_m, c[0], c[1], c[2], vt[0], vt[1]]
+                       tel.range_m, *target]
             tel = flight.wait(dt)
             if bar is not None:
                 bar.update(1)
@@ -180,17 +145,16 @@ def fly_offboard(flight: FlightInterface, controller: Controller, duration_s: fl
     elif end == "land":
         flight.land()
     df = pd.DataFrame(rows, columns=list(LOG_COLUMNS))
+    if df[list(TARGET_COLUMNS)].isna().any().any():     # no AGV odometry on some rows
+        df = df.drop(columns=list(TARGET_COLUMNS))
     df["visible"] = df["visible"].astype(np.int8)
     cp = params.camera
     meta = {"mass": params.mass_kg, "inertia": list(params.inertia_kgm2), "g": params.g_mps2,
             "dt": dt, "f": cp.f_px, "width": cp.width_px, "height": cp.height_px,
             "marker_size": cp.marker_size_m, "source": source,
             "backend": type(flight).__name__, "controller": getattr(controller, "name", "?"),
-            "camera": "projected (companion-side, from telemetry)",
-            "trajectory": None if trajectory is None else {
-                "name": trajectory.name, "radius_m": trajectory.radius_m,
-                "speed_mps": trajectory.speed_mps},
-            "R_body_cam": R_BODY_CAM_NOMINAL.tolist(), "t_body_cam": camera.t_body_cam_m.tolist()}
+            "camera": camera.description, "target": "AGV odometry",
+            "R_body_cam": R_BODY_CAM_NOMINAL.tolist(), "t_body_cam": t_body_cam.tolist()}
     return FlightLog(df, meta)
 
 

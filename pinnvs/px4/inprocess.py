@@ -30,18 +30,33 @@ class InProcessFlight(FlightInterface):
     Args:
         autopilot: an :class:`~pinnvs.px4.autopilot.Autopilot`; if ``None`` one is made by
             :func:`~pinnvs.px4.autopilot.make_autopilot` from ``make_kw`` (``start_altitude_m``,
-            ``trajectory``, ``radius_m``, ``agv_speed_mps``, ``effects``, ``seed``, ``timing``).
+            ``trajectory``, ``radius_m``, ``agv_speed_mps``, ``effects``, ``seed``, ``timing``,
+            ``camera``, ``camera_hz``, ``estimator_noise``).
     """
 
     def __init__(self, autopilot: Autopilot | None = None, **make_kw):
         self.ap = autopilot if autopilot is not None else make_autopilot(**make_kw)
         self.params = self.ap.params
+        self._camera = None
+
+    def camera_link(self):
+        """The companion's end of the in-process world camera
+        (:class:`~pinnvs.px4.camera_link.InProcessCameraLink`): the same interface as the UDP
+        channel of the MAVLink backend, frames made on the plant side."""
+        if self._camera is None:
+            from .camera_link import InProcessCameraLink
+            if self.ap.world_camera is None:
+                return super().camera_link()
+            self._camera = InProcessCameraLink(self.ap.world_camera)
+        return self._camera
 
     # -- link ------------------------------------------------------------------------------
     def connect(self, timeout_s: float = 10.0) -> None:
         """Nothing to wait for: the autopilot is here."""
 
     def close(self) -> None:
+        if self.ap.world_camera is not None:
+            self.ap.world_camera.close()
         self.ap.plant.close()
 
     # -- commands --------------------------------------------------------------------------

@@ -16,6 +16,9 @@ converts to PX4's NED/FRD and normalised thrust on the wire (:mod:`pinnvs.px4.co
 Time: :meth:`FlightInterface.wait` lets ``duration_s`` of *vehicle* time pass (the in-process
 backend steps the simulator; the MAVLink backend waits for the autopilot's clock), so the
 same companion code runs on both.
+
+The camera is not the flight controller's: :meth:`FlightInterface.camera_link` hands back the
+companion's end of the simulated world's camera cable (:mod:`pinnvs.px4.camera_link`).
 """
 from __future__ import annotations
 
@@ -137,6 +140,13 @@ class FlightInterface(abc.ABC):
     @abc.abstractmethod
     def close(self) -> None:
         """Release the link (and, for backends that own one, the autopilot)."""
+
+    def camera_link(self):
+        """The companion's end of the world's camera channel
+        (:class:`~pinnvs.px4.camera_link.CameraLink`): time-stamped corner pixels and the AGV's
+        odometry, made on the simulator side from the truth. Not part of PX4: a real companion
+        has its own camera; a backend without one raises :class:`FlightError`."""
+        raise FlightError(f"{type(self).__name__} has no camera channel: pass a CameraLink")
 
     # -- shared helpers ----------------------------------------------------------------------
     @staticmethod

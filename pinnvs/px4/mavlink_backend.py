@@ -11,10 +11,15 @@ EXTENDED_SYS_STATE and STATUSTEXT back into :class:`~pinnvs.px4.interface.Teleme
 
 :meth:`MavlinkFlight.spawn` starts the far end, ``python -m pinnvs.px4.autopilot``, on a free
 port and owns the process (killed on :meth:`~MavlinkFlight.close`). Only 127.0.0.1 is used.
+
+The world's camera frames and the AGV's odometry do not come over MAVLink: the autopilot
+process streams them on a UDP channel of their own (the camera's cable), read by
+:class:`~pinnvs.px4.camera_link.UdpCameraLink` (:meth:`MavlinkFlight.camera_link`).
 """
 from __future__ import annotations
 
 import math
+import re
 import select
 import socket
 import subprocess
@@ -63,7 +68,8 @@ class MavlinkFlight(FlightInterface):
                  speed: float = 1.0, process: subprocess.Popen | None = None,
                  system_id: int = 1, component_id: int = _MAV_COMP_ID_ONBOARD_COMPUTER,
                  target_system: int = 1, target_component: int = 1,
-                 command_timeout_s: float = 1.0):
+                 command_timeout_s: float = 1.0, camera_port: int | None = None,
+                 camera_description: str = "camera over UDP"):
         from pymavlink.dialects.v20 import common
         self._m = common
         self.params = params
@@ -90,6 +96,9 @@ class MavlinkFlight(FlightInterface):
         self._failsafe = False
         self._closed = False
         self.stderr_file = None
+        self.camera_port = camera_port
+        self._camera_description = camera_description
+        self._camera = None
 
     # -- spawning the far end --------------------------------------------------------------
     @classmethod
@@ -97,9 +106,13 @@ class MavlinkFlight(FlightInterface):
               radius_m: float = 1.0, agv_speed_mps: float = 0.5, effects=(), seed: int = 0,
               timing: Px4Timing = Px4Timing(), params: MultirotorParams = TABLE_I,
               start_xy_m=None, startup_timeout_s: float = 60.0,
-              idle_exit_s: float = 30.0) -> "MavlinkFlight":
+              idle_exit_s: float = 30.0, camera: str = "projected",
+              camera_hz: float | None = None, estimator_noise: str = "none"
+              ) -> "MavlinkFlight":
         """Start ``python -m pinnvs.px4.autopilot`` on a free port (arguments as for
-        :func:`pinnvs.px4.autopilot.make_autopilot`) and return the link to it.
+        :func:`pinnvs.px4.autopilot.make_autopilot`; ``estimator_noise`` ``"none"`` or
+        ``"typical"``) and return the link to it; its camera channel is
+        :meth:`camera_link`.
 
         The process is killed by :meth:`close`, when this object is garbage-collected, and by
         itself after ``idle_exit_s`` wall seconds without a message from us.
@@ -110,7 +123,10 @@ class MavlinkFlight(FlightInterface):
                "--com-of-loss-t", str(timing.com_of_loss_t),
                "--com-fail-act-t", str(timing.com_fail_act_t),
                "--com-disarm-land", str(timing.com_disarm_land),
-               "--idle-exit", str(idle_exit_s)]
+               "--idle-exit", str(idle_exit_s), "--camera", camera,
+               "--estimator-noise", estimator_noise]
+        if camera_hz is not None:
+            cmd += ["--camera-hz", repr(float(camera_hz))]
         if start_xy_m is not None:
             cmd += ["--start-xy", *(repr(float(v)) for v in start_xy_m)]
         if effects:
@@ -138,8 +154,19 @@ class MavlinkFlight(FlightInterface):
             err_file.close()
             raise LinkTimeout(f"the autopilot did not start within {startup_timeout_s:g} s "
                               f"(got {line!r}); its stderr:\n{err[-2000:]}")
-        port = int(line.rsplit(":", 1)[1])
-        flight = cls(port, params=params, speed=speed, process=proc)
+        found = re.search(r"listening on 127\.0\.0\.1:(\d+)(?: camera 127\.0\.0\.1:(\d+) "
+                          r"(\S+) (\S+))?", line)
+        if found is None:
+            proc.kill()
+            proc.communicate(timeout=5)
+            err_file.close()
+            raise LinkTimeout(f"cannot read the autopilot's ports from {line!r}")
+        port = int(found.group(1))
+        cam_port = int(found.group(2)) if found.group(2) else None
+        desc = (f"{found.group(3)} ({found.group(4)} Hz, world side, true camera, over UDP)"
+                if cam_port is not None else "")
+        flight = cls(port, params=params, speed=speed, process=proc, camera_port=cam_port,
+                     camera_description=desc)
         flight.stderr_file = err_file
         weakref.finalize(flight, _kill, proc, err_file)
         return flight
@@ -231,11 +258,24 @@ class MavlinkFlight(FlightInterface):
         raise LinkTimeout(f"no HEARTBEAT and telemetry from the autopilot at "
                           f"{self.addr[0]}:{self.addr[1]} within {timeout_s:g} s")
 
+    def camera_link(self):
+        """The companion's end of the autopilot process's camera channel
+        (:class:`~pinnvs.px4.camera_link.UdpCameraLink`, subscribed on first call)."""
+        if self._camera is None:
+            if self.camera_port is None:
+                return super().camera_link()
+            from .camera_link import UdpCameraLink
+            self._camera = UdpCameraLink(self.camera_port, speed=self.speed,
+                                         description=self._camera_description)
+        return self._camera
+
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
         self.sock.close()
+        if self._camera is not None:
+            self._camera.close()
         if self.process is not None:
             self.process.terminate()
             try:
