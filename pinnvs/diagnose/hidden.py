@@ -1,11 +1,26 @@
 """Flights with hidden effects: draw an effect and its magnitude (seeded), fly, log, forget.
 
 The tests and chapter 10 share this generator. :func:`draw_effect` draws a magnitude from the
-effect's range in :data:`HIDDEN_RANGES`; :func:`hidden_flight` flies our MuJoCo simulator
-(:func:`pinnvs.sim.runner.fly`, projected camera) with ``record_effects=False`` so that the
-sidecar does not name the answer, then adds the measurement noise of a real state estimator
-to the logged state (:func:`add_estimator_noise`): the simulator's measurements are exact,
-and a diagnosis that only works on exact data would be worthless on a real log.
+effect's range in :data:`HIDDEN_RANGES`; :func:`hidden_flight` draws the effect itself from a
+pool (by default the whole excitable catalog, :data:`HIDDEN_RANGES`), and with ``excite=True``
+flies the flight that excites it (:data:`EXCITING_FLIGHT`: the speed sweep for the drags,
+altitude steps for the motor lag, a low hover for the ground effect, the lemniscate for the
+rest). It flies our MuJoCo simulator (:func:`pinnvs.sim.runner.fly`, projected camera) with
+``record_effects=False``, so that the sidecar does not name the answer.
+
+The noise of a real log is *in the loop*, not added afterwards: the controller flies on a
+noisy state estimate (:class:`pinnvs.sim.plant.EstimatorNoise`, by default
+:meth:`~pinnvs.sim.plant.EstimatorNoise.typical`) and noisy corners
+(:class:`pinnvs.effects.catalog.PixelNoise`), so the noise reaches the commands as it does
+on a real vehicle (an errors-in-variables problem for the diagnosis, not a cosmetic one).
+
+The target columns (``tx ty tz tvx tvy``) come from the simulator's exact AGV state; a real
+AGV reports its odometry, with errors. Until the runner models that natively,
+:func:`add_target_odometry_noise` adds seeded white errors of :data:`HIDDEN_NOISE`
+``target_p_m`` / ``target_v_mps`` (2 cm, 2 cm/s: a wheel-odometry-plus-IMU AGV over a
+20 s flight; our assumption) to the logged target columns, after the flight. The
+controller does not read those columns (it tracks the marker), so adding them after the
+flight is faithful to what a real log would hold.
 """
 from __future__ import annotations
 
@@ -16,12 +31,13 @@ import numpy as np
 
 from ..effects.base import Effect
 from ..effects.catalog import (CameraFocal, CameraTilt, GroundEffect, LinearDrag, MotorLag,
-                               QuadraticDrag, ThrustScale, TorqueBias, VerticalForce, Wind)
-from ..frames import quat_multiply, quat_normalize
+                               PixelNoise, QuadraticDrag, ThrustScale, TorqueBias,
+                               VerticalForce, Wind)
 from ..logs import FlightLog
 
-__all__ = ["HIDDEN_RANGES", "ESTIMATOR_NOISE", "draw_effect", "add_estimator_noise",
-           "HiddenFlight", "hidden_flight"]
+__all__ = ["HIDDEN_RANGES", "HIDDEN_NOISE", "EXACT", "EXCITING_FLIGHT", "draw_effect",
+           "estimator_noise", "add_target_odometry_noise", "exciting_flight", "HiddenFlight",
+           "hidden_flight"]
 
 
 def _signed(rng, lo, hi):
@@ -51,11 +67,22 @@ HIDDEN_RANGES: dict[str, Callable[[np.random.Generator], Effect]] = {
                                         pitch_rad=_signed(r, 0.015, 0.04)),
 }
 
-#: standard deviations of the estimator noise added to a logged state.
-#: (white, per axis; a good EKF's velocity error is smaller at high frequency than its
-#: absolute error, and only the high-frequency part matters to a derivative).
-ESTIMATOR_NOISE = {"p_m": 0.005, "v_mps": 0.005, "att_rad": 0.001, "w_radps": 0.002,
-                   "px": 0.3}
+#: effect name -> the excitation flight (:func:`pinnvs.diagnose.excite.excitation_flight`
+#: kind) that tells it apart; an effect not listed is excited by the default lemniscate.
+EXCITING_FLIGHT: dict[str, str] = {"linear_drag": "drag", "quadratic_drag": "drag",
+                                   "thrust_scale": "motor_lag", "vertical_force": "motor_lag",
+                                   "motor_lag": "motor_lag", "ground_effect": "ground_effect"}
+
+#: noise of a hidden flight, standard deviations, white: the state estimate's (in the loop,
+#: :meth:`pinnvs.sim.plant.EstimatorNoise.typical`: 2 cm, 2 cm/s, 0.005 rad, 0.005 rad/s,
+#: 2 cm range), the corner detector's (``px``, in the loop through
+#: :class:`~pinnvs.effects.catalog.PixelNoise`) and the AGV odometry's (after the flight,
+#: :func:`add_target_odometry_noise`).
+HIDDEN_NOISE = {"p_m": 0.02, "v_mps": 0.02, "att_rad": 0.005, "w_radps": 0.005,
+                "range_m": 0.02, "px": 0.3, "target_p_m": 0.02, "target_v_mps": 0.02}
+
+#: a noise-free hidden flight (``noise=EXACT``): exact estimate, corners and odometry.
+EXACT = {k: 0.0 for k in HIDDEN_NOISE}
 
 
 def draw_effect(name: str, rng: np.random.Generator | int) -> Effect:
@@ -66,25 +93,48 @@ def draw_effect(name: str, rng: np.random.Generator | int) -> Effect:
     return HIDDEN_RANGES[name](rng)
 
 
-def add_estimator_noise(log: FlightLog, rng: np.random.Generator, noise: dict | None = None
-                        ) -> FlightLog:
-    """A copy of ``log`` with white noise on position, velocity, attitude (a small random
-    rotation), body rates and (visible) pixels, of the standard deviations ``noise``."""
-    nz = {**ESTIMATOR_NOISE, **(noise or {})}
+def _noise(noise: dict | None) -> dict:
+    bad = set(noise or {}) - set(HIDDEN_NOISE)
+    if bad:
+        raise KeyError(f"unknown noise key(s) {sorted(bad)}; have: {', '.join(HIDDEN_NOISE)}")
+    nz = {**HIDDEN_NOISE, **(noise or {})}
+    for k, v in nz.items():
+        if not (np.isfinite(v) and v >= 0):
+            raise ValueError(f"noise '{k}' must be a finite standard deviation >= 0, got {v!r}")
+    return nz
+
+
+def estimator_noise(noise: dict | None = None):
+    """The :class:`~pinnvs.sim.plant.EstimatorNoise` of ``noise`` (keys of
+    :data:`HIDDEN_NOISE`; defaults there)."""
+    from ..sim.plant import EstimatorNoise
+    nz = _noise(noise)
+    return EstimatorNoise(sigma_p_m=nz["p_m"], sigma_v_mps=nz["v_mps"],
+                          sigma_att_rad=nz["att_rad"], sigma_w_radps=nz["w_radps"],
+                          sigma_range_m=nz["range_m"])
+
+
+def add_target_odometry_noise(log: FlightLog, rng: np.random.Generator,
+                              sigma_p_m: float, sigma_v_mps: float) -> FlightLog:
+    """A copy of ``log`` whose target columns carry AGV-odometry errors: white
+    ``N(0, sigma_p_m^2)`` on ``tx ty tz`` [m] and ``N(0, sigma_v_mps^2)`` on ``tvx tvy`` [m/s]."""
     df = log.data.copy()
     n = len(df)
-    for cols, s in ((("x", "y", "z"), nz["p_m"]), (("vx", "vy", "vz"), nz["v_mps"]),
-                    (("wx", "wy", "wz"), nz["w_radps"])):
-        df.loc[:, list(cols)] = df.loc[:, list(cols)].to_numpy() + rng.normal(0, s, (n, 3))
-    if nz["att_rad"] > 0:
-        e = rng.normal(0, nz["att_rad"], (n, 3))
-        dq = quat_normalize(np.column_stack([np.ones(n), e / 2]))
-        q = df.loc[:, ["qw", "qx", "qy", "qz"]].to_numpy()
-        df.loc[:, ["qw", "qx", "qy", "qz"]] = quat_normalize(quat_multiply(q, dq))
-    if log.has_image and nz["px"] > 0:
-        cols = [c for c in df.columns if c[0] in "uv" and c[1:].isdigit()]
-        df.loc[:, cols] = df.loc[:, cols].to_numpy() + rng.normal(0, nz["px"], (n, len(cols)))
+    if sigma_p_m > 0:
+        df.loc[:, ["tx", "ty", "tz"]] = df[["tx", "ty", "tz"]].to_numpy() \
+            + rng.normal(0.0, sigma_p_m, (n, 3))
+    if sigma_v_mps > 0:
+        df.loc[:, ["tvx", "tvy"]] = df[["tvx", "tvy"]].to_numpy() \
+            + rng.normal(0.0, sigma_v_mps, (n, 2))
     return FlightLog(df, dict(log.meta))
+
+
+def exciting_flight(name: str, duration_s: float, seed: int) -> dict:
+    """``fly()`` keyword arguments of the flight that excites effect ``name``
+    (:data:`EXCITING_FLIGHT`; ``{}``, the default lemniscate, for the others)."""
+    from .excite import excitation_flight
+    kind = EXCITING_FLIGHT.get(name)
+    return {} if kind is None else excitation_flight(kind, duration_s, seed)
 
 
 @dataclass
@@ -103,34 +153,48 @@ class HiddenFlight:
 def hidden_flight(seed: int, names: Sequence[str] | None = None, n_effects: int = 1,
                   pool: Sequence[str] | None = None, duration_s: float = 20.0,
                   noise: dict | None = None, settle_s: float = 2.0,
-                  effects: Sequence[Effect] | None = None, **fly_kwargs
-                  ) -> HiddenFlight:
+                  effects: Sequence[Effect] | None = None, excite: bool = False,
+                  **fly_kwargs) -> HiddenFlight:
     """Draw ``n_effects`` effects from ``pool`` (or take ``names``), magnitudes from
-    :data:`HIDDEN_RANGES`, all from ``seed``; fly them hidden; add estimator noise.
+    :data:`HIDDEN_RANGES`, all from ``seed``; fly them hidden, with the noise of a real log.
 
-    ``fly_kwargs`` go to :func:`pinnvs.sim.runner.fly` (trajectory, task, speed ...). An empty
+    ``fly_kwargs`` go to :func:`pinnvs.sim.runner.fly` (trajectory, controller, speed ...).
+    ``excite=True`` flies, for one drawn effect, the flight that excites it
+    (:func:`exciting_flight`) unless ``fly_kwargs`` names a controller. ``noise`` overrides
+    standard deviations of :data:`HIDDEN_NOISE` (``EXACT`` turns all off). An empty
     ``names=[]`` gives a clean flight; ``effects`` flies these effect objects instead of
-    drawn ones (a user-defined effect, say). The first ``settle_s`` seconds are flown but not logged
-    (the flight is ``duration_s`` long after them): a simulated flight starts in mid-air, at
-    rest, beside the target, and its first second is an attitude transient (moments of
-    +-0.1 N m at ~3 Hz) that no log of a real flight in progress has; there a 40-80 ms motor
-    lag is far outside the first-order regime its regressor assumes.
+    drawn ones (a user-defined effect, say). The first ``settle_s`` seconds are flown but not
+    logged (the flight is ``duration_s`` long after them): a simulated flight starts in
+    mid-air, at rest, beside the target, and its first second is an attitude transient
+    (moments of +-0.1 N m at ~3 Hz) that no log of a real flight in progress has; there a
+    40-80 ms motor lag is far outside the first-order regime its regressor assumes.
     """
     from ..sim.runner import fly  # the simulator is heavy: import it only when flying
 
+    nz = _noise(noise)
     rng = np.random.default_rng(seed)
     if names is None:
         pool = list(pool or HIDDEN_RANGES)
-        names = list(rng.choice(pool, size=n_effects, replace=False))
+        names = [str(n) for n in rng.choice(pool, size=n_effects, replace=False)]
     drawn = [draw_effect(n, rng) for n in names]
     effects = list(effects) if effects is not None else drawn
+    if excite and "controller" not in fly_kwargs:
+        if len(effects) != 1:
+            raise ValueError(f"excite=True needs exactly one effect, got {len(effects)}")
+        fly_kwargs = {**exciting_flight(effects[0].name, duration_s, seed), **fly_kwargs}
     flight = {"trajectory": "lemniscate", "radius_m": 1.0, "speed_mps": 0.5,
               "altitude_m": 4.0, **fly_kwargs}
-    log = fly(duration_s=duration_s + settle_s, effects=effects, seed=seed,
-              record_effects=False, camera="projected", **flight)
+    flown = list(effects)
+    if nz["px"] > 0:
+        flown.append(PixelNoise(sigma_px=nz["px"]))   # the corner detector, in the loop
+    log = fly(duration_s=duration_s + settle_s, effects=flown, seed=seed,
+              record_effects=False, camera="projected", estimator_noise=estimator_noise(nz),
+              **flight)
     if settle_s > 0:
         df = log.data
         df = df[df["t"] >= df["t"].iloc[0] + settle_s].reset_index(drop=True)
         log = FlightLog(df, dict(log.meta))
-    log = add_estimator_noise(log, rng, noise)
-    return HiddenFlight(log=log, effects=effects, flight={"duration_s": duration_s, "settle_s": settle_s, **flight})
+    log = add_target_odometry_noise(log, rng, nz["target_p_m"], nz["target_v_mps"])
+    return HiddenFlight(log=log, effects=effects,
+                        flight={"duration_s": duration_s, "settle_s": settle_s,
+                                "noise": nz, **flight})
