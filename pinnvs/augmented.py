@@ -60,11 +60,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import interaction_matrix, interaction_rows, pixel_motion, project
+from .camera import camera_twist as twist_of_camera
+from .camera import (depth_on_plane, interaction_matrix, interaction_rows, marker_corners_world,
+                     pixel_motion, project, world_to_camera)
 from .frames import R_BODY_CAM_NOMINAL, euler_to_rotmat, zyx_rotation
 from .nominal import nominal_accelerations
 from .params import CAMERA, TABLE_I, MultirotorParams
-from .symbolic import NUMPY, backend_of, rk4
+from .symbolic import NUMPY, backend_of, cross, matmul, matvec, rk4, transpose
 
 __all__ = ["StateLayout", "INPUT_NAMES", "r_cam_uav", "rotation_world_body",
            "advs_derivative_paper", "advs_derivative_full", "advs_derivative", "flow_map",
@@ -135,22 +137,7 @@ class StateLayout:
 
 
 # --- small helpers on nested lists (any backend) --------------------------------------------
-def _matvec(M, x):
-    return [sum(M[i][k] * x[k] for k in range(len(x))) for i in range(len(M))]
-
-
-def _matmul(A, B):
-    return [[sum(A[i][k] * B[k][j] for k in range(len(B))) for j in range(len(B[0]))]
-            for i in range(len(A))]
-
-
-def _transpose(M):
-    return [list(r) for r in zip(*M)]
-
-
-def _cross(a, b):
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-
+_matvec, _matmul, _transpose, _cross = matvec, matmul, transpose, cross
 
 _R_BC = [[float(x) for x in row] for row in R_BODY_CAM_NOMINAL]  # camera -> body
 _C2 = [[_R_BC[0][0], _R_BC[1][0]], [_R_BC[0][1], _R_BC[1][1]]]    # body xy -> camera xy
@@ -245,16 +232,17 @@ def _body_rates(be, euler, rates, euler_acc):
 def camera_twist(be, euler, rates, euler_acc, v_world, a_world):
     """Camera twist ``V`` and ``A = dV/dt`` (camera-frame components) from the body motion.
 
-    ``nu_c = R_cw v``, ``omega_c = R_cb omega_b``; ``nu_c_dot = R_cw a - omega_c x nu_c``,
-    ``omega_c_dot = R_cb omega_b_dot``. Returns ``(V, A, R_wc)`` as lists (any backend).
+    ``V`` is :func:`pinnvs.camera.camera_twist` for a static target and no lever arm
+    (``nu_c = R_cw v``, ``omega_c = R_cb omega_b``); its derivative is
+    ``nu_c_dot = R_cw a - omega_c x nu_c``, ``omega_c_dot = R_cb omega_b_dot``. Returns
+    ``(V, A, R_wc)`` as lists (any backend).
     """
     R_wb = rotation_world_body(be, *euler)
     R_wc = _matmul(R_wb, _R_BC)
     R_cw = _transpose(R_wc)
     R_cb = _transpose(_R_BC)
     w_b, wd_b = _body_rates(be, euler, rates, euler_acc)
-    w_c = _matvec(R_cb, w_b)
-    nu_c = _matvec(R_cw, v_world)
+    nu_c, w_c = twist_of_camera(R_wb, w_b, v_world, _R_BC)
     nud_c = [a - b for a, b in zip(_matvec(R_cw, a_world), _cross(w_c, nu_c))]
     return nu_c + w_c, nud_c + _matvec(R_cb, wd_b), R_wc
 
@@ -283,8 +271,7 @@ def advs_derivative_full(eta, u, n_points: int = 4, params: MultirotorParams = T
     depths, N11, N12, N22, b1, b2 = [], 0.0, 0.0, 0.0, 0.0, 0.0
     for i in range(n_points):
         ui, vi = r[2 * i], r[2 * i + 1]
-        ray_z = R_wc[2][0] * ui / f + R_wc[2][1] * vi / f + R_wc[2][2]
-        Z = h / (-ray_z)
+        Z = depth_on_plane(ui, vi, f, R_wc[2], h)
         depths.append(Z)
         Lu, Lv = interaction_rows(ui, vi, Z, f)
         rows = []
@@ -333,8 +320,7 @@ def pixels_from_pose(p_world, euler, points_world, f_px: float = CAMERA.f_px,
     The camera is at ``p_world`` [m] with body Euler angles ``euler`` [rad]; its rotation is
     ``R_wb R_body_cam``.
     """
-    R_wc = euler_to_rotmat(*euler) @ np.asarray(R_body_cam, dtype=float)
-    P_c = (np.asarray(points_world, dtype=float) - np.asarray(p_world, dtype=float)) @ R_wc
+    P_c = world_to_camera(points_world, euler_to_rotmat(*euler), p_world, R_body_cam)
     return project(P_c, f_px).reshape(-1)   # raises for a point behind the camera
 
 
@@ -348,8 +334,7 @@ def state_from_pose(p_world, v_world, euler, euler_rates, points_world,
     if not np.allclose(pts[:, 2], plane_height_m):
         raise ValueError("points_world must lie on the plane z = plane_height_m")
     r = pixels_from_pose(p_world, euler, pts, f_px)
-    R_wc = euler_to_rotmat(*euler) @ R_BODY_CAM_NOMINAL
-    depth = ((pts - np.asarray(p_world, dtype=float)) @ R_wc)[:, 2]
+    depth = world_to_camera(pts, euler_to_rotmat(*euler), p_world, R_BODY_CAM_NOMINAL)[:, 2]
     V, _, _ = camera_twist(NUMPY, [float(a) for a in euler], [float(a) for a in euler_rates],
                            [0.0, 0.0, 0.0], [float(a) for a in v_world], [0.0, 0.0, 0.0])
     r_dot = interaction_matrix(r[0::2], r[1::2], depth, f_px) @ np.asarray(V, dtype=float)
@@ -361,13 +346,9 @@ def state_from_pose(p_world, v_world, euler, euler_rates, points_world,
 # --- a manoeuvre that tilts to accelerate -----------------------------------------------------
 def square_marker_corners(size_m: float = CAMERA.marker_size_m, center_world=(0.0, 0.0, 0.0),
                           yaw_rad: float = 0.0) -> np.ndarray:
-    """Corners ``(4, 3)`` [m] of a horizontal square marker, in ArUco order (top-left, top-right,
-    bottom-right, bottom-left seen from above with the marker's x to the right, y up)."""
-    a = size_m / 2
-    local = np.array([[-a, a], [a, a], [a, -a], [-a, -a]])
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    xy = local @ np.array([[c, s], [-s, c]])
-    return np.column_stack([xy, np.zeros(4)]) + np.asarray(center_world, dtype=float)
+    """Corners ``(4, 3)`` [m] of a horizontal square marker, in ArUco order: the size-first
+    spelling of :func:`pinnvs.camera.marker_corners_world` (centred at the origin by default)."""
+    return marker_corners_world(center_world, yaw_rad, size_m)
 
 
 @dataclass(frozen=True)
@@ -453,8 +434,7 @@ def tilt_manoeuvre(tilt_rad: float = np.radians(10.0), period_s: float = 2.0,
         e = etas[k]
         R_wc = euler_to_rotmat(*e[lay.euler]) @ R_BODY_CAM_NOMINAL
         r = e[lay.r]
-        ray = np.column_stack([r[0::2] / f_px, r[1::2] / f_px, np.ones(n)]) @ R_wc.T
-        depth = e[lay.h] / -ray[:, 2]
+        depth = depth_on_plane(r[0::2], r[1::2], f_px, R_wc[2], e[lay.h])
         V, _, _ = camera_twist(NUMPY, list(e[lay.euler]), list(e[lay.euler_rates]),
                                [0.0] * 3, [0.0, 0.0, e[lay.h_dot]], [0.0] * 3)
         V = np.asarray(V, dtype=float)

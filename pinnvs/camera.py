@@ -32,12 +32,14 @@ from functools import lru_cache
 
 import numpy as np
 
-from .symbolic import Laurent, laurent_from_casadi
+from .symbolic import Laurent, cross, laurent_from_casadi, matmul, matvec, transpose
 
 __all__ = [
     "interaction_rows", "second_order_entries", "quadratic_form", "pixel_motion",
     "interaction_matrix", "second_order_terms", "pixel_velocity", "pixel_acceleration",
-    "project", "simulate_static_point_pixels", "derive_symbolic", "SymbolicCameraModel",
+    "project", "world_to_camera", "marker_corners_world", "depth_on_plane",
+    "camera_twist",
+    "simulate_static_point_pixels", "derive_symbolic", "SymbolicCameraModel",
     "PAPER_EQ7", "paper_second_order_terms", "compare_with_paper", "paper_errata",
     "TWIST_NAMES",
 ]
@@ -201,6 +203,97 @@ def project(P_cam, f) -> np.ndarray:
     if np.any(P[..., 2] <= 0):
         raise ValueError("a point is behind the camera (Z_c <= 0)")
     return f * P[..., :2] / P[..., 2:3]
+
+
+def world_to_camera(P_world, R_wb, p_world, R_bc=None, t_bc=None) -> np.ndarray:
+    """World points [m] in the camera frame [m]: ``X_c = R_wc^T (P - p_c)``.
+
+    ``R_wc = R_wb R_bc`` and ``p_c = p_world + R_wb t_bc``: the camera->body rotation ``R_bc``
+    and the camera's position ``t_bc`` [m] in the body frame (FLU) are the mount; leave them out
+    (identity, zero) to pass the camera's own pose as ``R_wb, p_world``. One pose: ``R_wb``
+    (3, 3), ``p_world`` (3,), ``P_world`` (..., 3). ``N`` poses: ``R_wb`` (N, 3, 3),
+    ``p_world`` (N, 3), ``P_world`` (N, 3) or (N, k, 3). The projection that follows is
+    :func:`project`.
+    """
+    P = np.asarray(P_world, dtype=float)
+    R_wb = np.asarray(R_wb, dtype=float)
+    p = np.asarray(p_world, dtype=float)
+    R_wc = R_wb if R_bc is None else R_wb @ np.asarray(R_bc, dtype=float)
+    if t_bc is not None:
+        p = p + R_wb @ np.asarray(t_bc, dtype=float)
+    if R_wb.ndim == 2:
+        return (P - p) @ R_wc
+    if P.ndim == 2:
+        return np.einsum("nji,nj->ni", R_wc, P - p)
+    return np.einsum("nji,nkj->nki", R_wc, P - p[:, None, :])
+
+
+def marker_corners_world(centre_world, yaw_rad, size_m) -> np.ndarray:
+    """Corners ``(4, 3)`` [m] of a horizontal square marker of side ``size_m`` [m] centred at
+    ``centre_world`` [m], turned by ``yaw_rad`` [rad] about world z, in ArUco order (top-left,
+    top-right, bottom-right, bottom-left seen from above with the marker's x to the right and
+    y up, at yaw 0)."""
+    a = size_m / 2
+    local = np.array([[-a, a], [a, a], [a, -a], [-a, -a]])
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    xy = local @ np.array([[c, s], [-s, c]])
+    return np.column_stack([xy, np.zeros(4)]) + np.asarray(centre_world, dtype=float)
+
+
+def depth_on_plane(u, v, f, R_wc_row_z, height_m):
+    """Depth ``Z_c`` [m] of the point seen at pixel ``(u, v)`` [px] on a horizontal plane.
+
+    The ray ``R_wc (u/f, v/f, 1)`` meets the plane ``height_m`` [m] below the camera at
+    ``Z_c = h / (-ray_z)`` (the depths of Eq. 5's points on the target plane). ``R_wc_row_z``
+    is the third row ``(r_zx, r_zy, r_zz)`` of the camera->world rotation, as three components.
+    Any backend; NumPy components broadcast.
+    """
+    r0, r1, r2 = R_wc_row_z
+    ray_z = r0 * u / f + r1 * v / f + r2
+    return height_m / (-ray_z)
+
+
+def camera_twist(R_wb, w_body, v_world, R_bc, t_bc=None, p_world=None, target_p_world=None,
+                 target_v_world=None, target_yaw_rate=None):
+    """The camera twist ``(nu, omega)`` relative to the target frame, camera-frame components.
+
+    The ``V = [nu; omega]`` of Eqs. 5-7 for points static in a target frame that moves at
+    ``v_t`` (``target_v_world`` [m/s]) and turns at ``w_t = (0, 0, psi_dot)``
+    (``target_yaw_rate`` [rad/s]) about its centre ``p_t`` (``target_p_world`` [m]); the
+    camera is mounted at ``t_bc`` [m] (body frame) with rotation ``R_bc`` (camera->body)::
+
+        R_wc = R_wb R_bc,  p_c = p + R_wb t_bc,  v_c = v + R_wb (w_b x t_bc)
+        nu    = R_wc^T (v_c - v_t - w_t x (p_c - p_t)) = R_wc^T (v - v_t - w_t x (p_c - p_t))
+                + R_bc^T (w_b x t_bc)
+        omega = R_wc^T (R_wb w_b - w_t) = R_bc^T w_b - R_wc^T w_t
+
+    so that a target point ``P_c`` obeys ``dP_c/dt = -nu - omega x P_c``. Left out: a static
+    target (``v_t = 0``, ``w_t = 0``, then ``p_world`` and ``target_p_world`` are not needed)
+    and no lever arm (``t_bc = 0``). Components, any backend: ``R_wb`` and ``R_bc`` are
+    nested 3x3 lists, the vectors 3-lists (NumPy components may be ``(N,)`` arrays, a batch);
+    returns two 3-lists.
+    """
+    R_wc = matmul(R_wb, R_bc)
+    R_cw = transpose(R_wc)
+    R_cb = transpose(R_bc)
+    v_rel = list(v_world)
+    if target_v_world is not None:
+        v_rel = [a - b for a, b in zip(v_rel, target_v_world)]
+    w_t = None
+    if target_yaw_rate is not None:
+        w_t = [0.0 * target_yaw_rate, 0.0 * target_yaw_rate, target_yaw_rate]
+        p_c = list(p_world)
+        if t_bc is not None:
+            p_c = [a + b for a, b in zip(p_c, matvec(R_wb, t_bc))]
+        r = [a - b for a, b in zip(p_c, target_p_world)]
+        v_rel = [a - b for a, b in zip(v_rel, cross(w_t, r))]
+    nu = matvec(R_cw, v_rel)
+    if t_bc is not None:
+        nu = [a + b for a, b in zip(nu, matvec(R_cb, cross(w_body, t_bc)))]
+    omega = matvec(R_cb, w_body)
+    if w_t is not None:
+        omega = [a - b for a, b in zip(omega, matvec(R_cw, w_t))]
+    return nu, omega
 
 
 def simulate_static_point_pixels(P_cam0, V0, A0, t, f) -> np.ndarray:

@@ -332,3 +332,28 @@ def rk4(rhs: Callable, x, u, T: float, steps: int = 1):
 
 
 __all__.append("rk4")
+
+
+# --- nested-list linear algebra, any backend (components may be floats, SX, tensors, arrays) --
+def matvec(M, x):
+    """``M x`` for a nested-list matrix and a list of components."""
+    return [sum(M[i][k] * x[k] for k in range(len(x))) for i in range(len(M))]
+
+
+def matmul(A, B):
+    """``A B`` for nested-list matrices."""
+    return [[sum(A[i][k] * B[k][j] for k in range(len(B))) for j in range(len(B[0]))]
+            for i in range(len(A))]
+
+
+def transpose(M):
+    """``M^T`` of a nested-list matrix."""
+    return [list(r) for r in zip(*M)]
+
+
+def cross(a, b):
+    """``a x b`` of two 3-component lists."""
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+__all__ += ["matvec", "matmul", "transpose", "cross"]

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import savgol_coeffs, savgol_filter
 
+from ..camera import project, world_to_camera
 from ..effects.image_motion import (marker_centre_px, measured_feature_accel,
                                     target_yaw_rate, window_ok)
 from ..effects.signals import CHANNELS, Signals
@@ -45,7 +46,8 @@ RESOLUTION = {"accel_world": 0.005, "alpha_body": 0.005, "pixel": 0.1, "pixel_ac
 #: prediction built from the same filter's outputs)
 UNSMOOTHED = ("pixel", "pixel_accel")
 
-__all__ = ["RESOLUTION", "UNSMOOTHED", "LogData", "prepare", "smoothing_window", "robust_noise_sigma", "smooth"]
+__all__ = ["RESOLUTION", "UNSMOOTHED", "LogData", "prepare", "smoothing_window",
+           "robust_noise_sigma", "smooth", "height_over_surface_m"]
 
 
 @dataclass
@@ -107,6 +109,40 @@ def _avg_quat(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
     return quat_normalize(q0 + s * q1)
 
 
+def height_over_surface_m(log: FlightLog) -> np.ndarray:
+    """Height [m] of the centre of mass over the surface beneath it, per log row (N + 1,).
+
+    What a real vehicle measures: the ``depth`` column, the range [m] along the sensor axis
+    (the sidecar's camera axis ``R_body_cam e3``, body -z for the nominal downward mount) from
+    the sensor at ``t_body_range`` [m] (body frame; else ``t_body_cam``, else the centre of
+    mass), corrected for the attitude: the ray from ``p_s = p + R t_s`` along ``d = R a`` hits
+    the surface at ``z_hit = p_s,z + depth d_z``, so the height of the centre of mass is
+    ``p_z - z_hit = -(R t_s)_z - depth d_z`` (the surface taken flat between the hit point and
+    the spot beneath the centre of mass). Over the AGV it sees the AGV's deck, as the
+    simulator's ground effect does. Rows with no return (``depth`` NaN, out of range, or a ray
+    that does not point down) and logs without ``depth`` fall back to ``z - ground_z_m``
+    (sidecar, default 0: the floor).
+    """
+    meta = log.meta
+    p = log.p_world
+    fallback = p[:, 2] - float(meta.get("ground_z_m", 0.0))
+    if "depth" not in log.data.columns:
+        return fallback
+    R = quat_to_rotmat(log.q_wb)
+    R_bc = np.asarray(meta.get("R_body_cam", R_BODY_CAM_NOMINAL), dtype=float)
+    t_s = np.asarray(meta.get("t_body_range", meta.get("t_body_cam", [0.0, 0.0, 0.0])),
+                     dtype=float)
+    if R_bc.shape != (3, 3) or t_s.shape != (3,):
+        raise LogError(f"sidecar 'R_body_cam' must be 3x3 and 't_body_range'/'t_body_cam' a "
+                       f"3-vector [m], got shapes {R_bc.shape} and {t_s.shape}")
+    d_z = R[:, 2, :] @ R_bc[:, 2]                 # world z of the sensor axis
+    lever_z = R[:, 2, :] @ t_s                    # world z of the sensor's offset [m]
+    rng = log.col("depth")
+    h = -lever_z - rng * d_z
+    ok = np.isfinite(rng) & (d_z < -0.1) & (rng >= 0.0)
+    return np.where(ok, h, fallback)
+
+
 def prepare(log: FlightLog, smooth_s: float = 0.4) -> LogData:
     """Interval signals, measured accelerations and noise floors of ``log``.
 
@@ -139,11 +175,11 @@ def prepare(log: FlightLog, smooth_s: float = 0.4) -> LogData:
     M_rate = np.vstack([np.zeros((1, 3)), np.diff(M, axis=0) / dt[:, None]])[:n]
     p = log.p_world
     p_mid = 0.5 * (p[:-1] + p[1:])
-    ground_z = float(meta.get("ground_z_m", 0.0))
+    h_row = height_over_surface_m(log)
     sig = Signals(
         t=0.5 * (t[:-1] + t[1:]), dt=dt, p_world=p_mid, v_world=0.5 * (v[:-1] + v[1:]),
         R_wb=R, w_body=0.5 * (w[:-1] + w[1:]), thrust_N=T[:-1], moments_body=M[:-1],
-        thrust_rate=T_rate, moments_rate=M_rate, height_m=p_mid[:, 2] - ground_z,
+        thrust_rate=T_rate, moments_rate=M_rate, height_m=0.5 * (h_row[:-1] + h_row[1:]),
         mass_kg=float(meta["mass"]), inertia_kgm2=np.asarray(meta["inertia"], dtype=float),
         g=float(meta["g"]), arm_length_m=float(meta.get("arm_length", TABLE_I.arm_length_m)),
         yaw_moment_coeff_m=float(meta.get("yaw_moment_coeff", TABLE_I.yaw_moment_coeff_m)))
@@ -163,8 +199,7 @@ def prepare(log: FlightLog, smooth_s: float = 0.4) -> LogData:
         R_bc = np.asarray(meta.get("R_body_cam", R_BODY_CAM_NOMINAL), dtype=float)
         t_bc = np.asarray(meta.get("t_body_cam", meta.get("t_body_cam_m", [0.0, 0.0, 0.0])),
                           dtype=float)
-        rel_body = np.einsum("nji,nj->ni", Rk[:-1], tgt[:-1] - p[:-1]) - t_bc
-        p_cam = rel_body @ R_bc                                     # R_bc^T rel
+        p_cam = world_to_camera(tgt[:-1], Rk[:-1], p[:-1], R_bc, t_bc)  # (N, 3) [m]
         vis = np.ones(len(t), dtype=bool)
         if "visible" in log.data.columns:
             vis = log.col("visible") == 1
@@ -178,7 +213,7 @@ def prepare(log: FlightLog, smooth_s: float = 0.4) -> LogData:
         # the pixel residual's noise comes from the pixels *and* from the logged pose that the
         # projection uses, so its floor is estimated on the residual itself (second
         # differences remove its slow, structured part); pixel residuals are not smoothed
-        r_px = uv - sig.f_px * p_cam[:, :2] / np.where(ok, p_cam[:, 2], 1.0)[:, None]
+        r_px = uv - project(sig.p_cam_m, sig.f_px)
         s_px = robust_noise_sigma(r_px[ok]) if ok.sum() > 10 else np.full(2, np.nan)
         floor["pixel"] = np.nan_to_num(s_px, nan=1.0)
         sigma["pixel"] = s_px

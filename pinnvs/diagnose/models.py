@@ -16,6 +16,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from ..camera import project
 from ..effects.base import REGISTRY, Effect
 from ..effects.image_motion import predict_feature_accel
 from ..effects.signals import Signals
@@ -44,10 +45,11 @@ def rigid_body_accel(sig: Signals) -> tuple[np.ndarray, np.ndarray]:
 
 
 def nominal_pixel(sig: Signals) -> np.ndarray | None:
-    """Pinhole projection of the target with the nominal camera, ``f (X/Z, Y/Z)`` [px]."""
+    """Pinhole projection (:func:`pinnvs.camera.project`) of the target with the nominal
+    camera, ``f (X/Z, Y/Z)`` [px] (N, 2)."""
     if sig.p_cam_m is None or sig.f_px is None:
         return None
-    return sig.f_px * sig.p_cam_m[:, :2] / sig.p_cam_m[:, 2:3]
+    return project(sig.p_cam_m, sig.f_px)
 
 
 class NominalModel:

@@ -30,6 +30,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from ..camera import project
 from .base import CameraTruth, Effect, TruthState, register
 from .image_motion import feature_accel_derivative
 from .signals import Signals, allocation_matrix
@@ -240,8 +241,9 @@ class GroundEffect(Effect):
     """More thrust near the ground (Cheeseman & Bennett 1955).
 
     ``F_world = R e3 T (1 / (1 - (rho / 4h)^2) - 1)`` [N] with the rotor radius ``rho``
-    [m] (0.127 m for the F450's 10-inch propellers) and ``h`` the height above the ground
-    [m]. To first order in ``(rho / 4h)^2`` the extra acceleration is
+    [m] (0.127 m for the F450's 10-inch propellers) and ``h`` the height over the surface
+    beneath [m] (the AGV's deck when over it: the simulator casts a ray; the fit reads the
+    log's range sensor, :func:`pinnvs.diagnose.data.height_over_surface_m`). To first order in ``(rho / 4h)^2`` the extra acceleration is
     ``rho^2 * R e3 T / (16 h^2 m)``: the fit's regressor, with coefficient ``rho^2`` [m^2].
     At 4 m it is 6e-5 of the thrust: only low hovers and landings excite it.
     """
@@ -585,11 +587,6 @@ def rotation_xyz(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarra
     return Rx @ Ry @ Rz
 
 
-def _pinhole(p_cam: np.ndarray, f_px: float) -> np.ndarray:
-    """``(u, v) = f (X/Z, Y/Z)`` [px] relative to the principal point, (N, 2)."""
-    return f_px * p_cam[:, :2] / p_cam[:, 2:3]
-
-
 @register
 @dataclass
 class CameraFocal(Effect):
@@ -619,7 +616,7 @@ class CameraFocal(Effect):
 
     @classmethod
     def regressors(cls, sig):
-        out = {"pixel": _pinhole(sig.p_cam_m, sig.f_px)}
+        out = {"pixel": project(sig.p_cam_m, sig.f_px)}
         if sig.has_corners:
             out["pixel_accel"] = feature_accel_derivative(sig, focal_scale=True)
         return {"delta": out}

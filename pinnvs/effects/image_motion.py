@@ -38,7 +38,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import savgol_filter
 
-from ..camera import pixel_motion
+from ..camera import camera_twist, depth_on_plane, pixel_motion
 from .signals import Signals
 
 __all__ = ["marker_centre_px", "target_yaw_rate", "relative_camera_twist", "corner_depths_m",
@@ -96,30 +96,31 @@ def relative_camera_twist(R_wb, w_body, v_world, p_world, target_p_world, target
     Args: body->world ``R_wb`` (N, 3, 3); ``w_body`` [rad/s] (N, 3) FLU; ``v_world`` [m/s],
     ``p_world`` [m] (N, 3) ENU; the target's centre ``target_p_world`` [m] and velocity
     ``target_v_world`` [m/s] (N, 3); its yaw rate [rad/s] (N,); the camera mount
-    ``R_body_cam`` (camera->body) and ``t_body_cam_m`` [m] (body frame).
+    ``R_body_cam`` (camera->body) and ``t_body_cam_m`` [m] (body frame). The batched NumPy
+    call of :func:`pinnvs.camera.camera_twist`.
     """
-    R_wc = R_wb @ R_body_cam
-    t_bc = np.asarray(t_body_cam_m, dtype=float)
-    p_c = p_world + R_wb @ t_bc
-    v_c = v_world + np.einsum("nij,nj->ni", R_wb, np.cross(w_body, t_bc))
-    w_t = np.zeros_like(v_world)
-    w_t[:, 2] = target_yaw_rate_radps
-    v_rel = v_c - target_v_world - np.cross(w_t, p_c - target_p_world)
-    w_rel = np.einsum("nij,nj->ni", R_wb, w_body) - w_t
-    nu = np.einsum("nji,nj->ni", R_wc, v_rel)
-    omega = np.einsum("nji,nj->ni", R_wc, w_rel)
-    return nu, omega
+    def comps(x):          # (N, ...) array -> nested lists of (N,) components
+        x = np.asarray(x, dtype=float)
+        return [comps(x[:, i]) for i in range(x.shape[1])] if x.ndim > 1 else x
+
+    nu, omega = camera_twist(comps(R_wb), comps(w_body), comps(v_world),
+                             np.asarray(R_body_cam, dtype=float).tolist(),
+                             np.asarray(t_body_cam_m, dtype=float).tolist(), comps(p_world),
+                             comps(target_p_world), comps(target_v_world),
+                             np.asarray(target_yaw_rate_radps, dtype=float))
+    return np.column_stack(nu), np.column_stack(omega)
 
 
 def corner_depths_m(uv_px, f_px, R_wb, p_world, target_z_m, R_body_cam, t_body_cam_m):
     """Depth ``Z_c`` [m] (N, 4) of each corner: its pixel ``uv_px`` (N, 4, 2) [px]
-    back-projected with ``f_px`` onto the horizontal marker plane ``z = target_z_m`` (N,)."""
+    back-projected with ``f_px`` onto the horizontal marker plane ``z = target_z_m`` (N,)
+    (:func:`pinnvs.camera.depth_on_plane`)."""
     R_wc = R_wb @ R_body_cam
     p_cz = p_world[:, 2] + np.einsum("nj,j->n", R_wb[:, 2, :], np.asarray(t_body_cam_m, float))
-    d = np.concatenate([uv_px / f_px, np.ones(uv_px.shape[:2] + (1,))], axis=-1)  # (N, 4, 3)
-    dz = np.einsum("nj,nkj->nk", R_wc[:, 2, :], d)
+    row_z = [R_wc[:, 2, j][:, None] for j in range(3)]
     with np.errstate(divide="ignore", invalid="ignore"):
-        return (target_z_m - p_cz)[:, None] / dz
+        return depth_on_plane(uv_px[..., 0], uv_px[..., 1], f_px, row_z,
+                              (p_cz - target_z_m)[:, None])
 
 
 def window_ok(ok: np.ndarray, window: int) -> np.ndarray:

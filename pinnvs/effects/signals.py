@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..rotors import allocation_matrix, allocation_matrix_inverse
+
 __all__ = ["Signals", "CHANNELS", "CHANNEL_UNITS", "allocation_matrix"]
 
 #: channel name -> number of components.
@@ -28,20 +30,6 @@ CHANNEL_UNITS = {"accel_world": "m/s^2", "alpha_body": "rad/s^2", "pixel": "px",
                  "pixel_accel": "px/s^2"}
 #: the fields of :class:`Signals` that are not per-sample arrays (never subset)
 _NOT_PER_SAMPLE = ("inertia_kgm2", "R_body_cam", "t_body_cam_m")
-
-
-def allocation_matrix(arm_length_m: float, yaw_moment_coeff_m: float) -> np.ndarray:
-    """``[T, Mx, My, Mz] = A @ f`` for the quad-X of :mod:`pinnvs.sim.mixer` (PX4 order).
-
-    Rotor ``i`` at ``(x_i, y_i)`` [m] in body FLU pushing ``f_i`` [N] along body +z gives the
-    moment ``r_i x f_i e3 = (y_i f_i, -x_i f_i, 0)`` and the reaction yaw torque
-    ``s_i k_m f_i``. Same geometry as the mixer; kept here so that the fitting side does not
-    import the simulator.
-    """
-    a = arm_length_m / np.sqrt(2.0)
-    pos = np.array([[a, -a], [-a, a], [a, a], [-a, -a]])
-    yaw_sign = np.array([-1.0, -1.0, 1.0, 1.0])
-    return np.vstack([np.ones(4), pos[:, 1], -pos[:, 0], yaw_sign * yaw_moment_coeff_m])
 
 
 @dataclass
@@ -59,7 +47,8 @@ class Signals:
         moments_body: commanded body moments [N m], (N, 3).
         thrust_rate: backward difference of the commanded thrust [N/s], (N,).
         moments_rate: backward difference of the commanded moments [N m/s], (N, 3).
-        height_m: height of the body above the ground plane [m], (N,).
+        height_m: height of the centre of mass over the surface beneath it [m], (N,): from
+            the range sensor where the log has one (:func:`pinnvs.diagnose.data.height_over_surface_m`).
         mass_kg, inertia_kgm2, g: the nominal parameters from the sidecar.
         arm_length_m, yaw_moment_coeff_m: rotor geometry (sidecar, or Table I defaults).
         uv_meas_px: measured marker-centre pixel [px], (N, 2) or None.
@@ -130,9 +119,9 @@ class Signals:
     @property
     def rotor_thrust_N(self) -> np.ndarray:
         """Rotor thrusts [N] (N, 4) that the commanded thrust and moments ask the mixer for."""
-        A = allocation_matrix(self.arm_length_m, self.yaw_moment_coeff_m)
+        A_inv = allocation_matrix_inverse(self.arm_length_m, self.yaw_moment_coeff_m)
         wrench = np.column_stack([self.thrust_N, self.moments_body])
-        return wrench @ np.linalg.inv(A).T
+        return wrench @ A_inv.T
 
     @property
     def has_pixels(self) -> bool:

@@ -41,6 +41,7 @@ import numpy as np
 os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # noqa: E402
 
+from ..camera import marker_corners_world  # noqa: E402
 from ..effects.base import CameraTruth, Effect, TruthState  # noqa: E402
 from ..frames import R_BODY_CAM_NOMINAL, rotmat_to_quat  # noqa: E402
 from ..params import LOOP_RATES, TABLE_I, MultirotorParams  # noqa: E402
@@ -488,9 +489,7 @@ class Plant:
     def marker_corners_world(self) -> np.ndarray:
         """The marker's four corners in the world [m], (4, 3), ArUco order, now."""
         c, _, yaw = self.agv_state()
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        R = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-        return c + self.marker_corners_m @ R.T
+        return marker_corners_world(c, yaw, self.params.camera.marker_size_m)
 
     def camera_pose_world(self) -> tuple[np.ndarray, np.ndarray]:
         """True camera pose now: ``(R_world_cam (3, 3), p_world_cam (3,) [m])``."""

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..camera import project
+from ..camera import marker_corners_world, project, world_to_camera
 from ..effects.base import Effect
 from ..params import CameraParams
 from .plant import Plant
@@ -60,7 +60,7 @@ def project_points_px(p_world: np.ndarray, R_world_cam: np.ndarray, p_world_cam:
     (``u = f X_c / Z_c``, ``v = f Y_c / Z_c``, the relation behind Eq. 5's interaction
     matrix); a point behind the camera (``Z_c <= 0``) gets NaN pixels instead of an error.
     """
-    P_c = (np.asarray(p_world, dtype=float) - p_world_cam) @ R_world_cam
+    P_c = world_to_camera(p_world, R_world_cam, p_world_cam)
     Z = P_c[:, 2]
     if Z.min() > 0.0:
         return project(P_c, f_px), Z
@@ -264,21 +264,19 @@ def projected_corners_for_log(log, params=None) -> np.ndarray:
     """
     from ..frames import quat_to_rotmat
     from ..params import TABLE_I
-    from .scene import GEOMETRY, marker_corners_marker_m
+    from .scene import GEOMETRY
     from .trajectories import make_trajectory
 
     params = params or TABLE_I
     tr = log.meta["trajectory"]
     path = make_trajectory(tr["name"], radius_m=tr["radius_m"], speed_mps=tr["speed_mps"])
-    corners_m = marker_corners_marker_m(log.meta["marker_size"])
+    size_m = float(log.meta["marker_size"])
     R_bc = np.asarray(log.meta["R_body_cam"], dtype=float)
     t_bc = np.asarray(log.meta["t_body_cam"], dtype=float)
     out = np.empty((len(log), 4, 2))
     for i, (t, p, q) in enumerate(zip(log.t, log.p_world, log.q_wb)):
         x, y, _, _, yaw = path.state(float(t))
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        R_yaw = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-        P = np.array([x, y, GEOMETRY.agv_top_m]) + corners_m @ R_yaw.T
+        P = marker_corners_world([x, y, GEOMETRY.agv_top_m], yaw, size_m)
         R_wb = quat_to_rotmat(q)
         out[i] = project_points_px(P, R_wb @ R_bc, p + R_wb @ t_bc, float(log.meta["f"]))[0]
     return out
