@@ -3,7 +3,7 @@
 Prints the ratio of simulated to wall-clock time (target: >= 200x projected, >= 3x rendered,
 ROADMAP, issue 4) for the default set-up (physics 500 Hz; projected frames at 50 Hz, rendered
 at the webcam's 30 frames/s), side by side with the same flights flown by the simulator and
-controllers as they were before the speed work (``pinnvs/sim`` and ``pinnvs/control`` at git
+controllers as they were before the last speed work (``pinnvs/sim`` and ``pinnvs/control`` at git
 revision :data:`BASELINE_REV`, the rest of the package as it is now), and the speed-up between
 them; then the rendering + detection time per frame. Each figure is the best of a few runs,
 each run in a fresh interpreter, "now" and "before" alternating (the machine is shared).
@@ -21,8 +21,8 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-#: the simulator before the issue-4 speed work (B2's round 2: 500 Hz physics, 30 frames/s)
-BASELINE_REV = "209039d"
+#: "before": the simulator and controllers as this session (F3, issue 4) found them
+BASELINE_REV = "0e0ef38"
 _ROOT = Path(__file__).resolve().parents[1]
 _OWN = ("pinnvs/sim", "pinnvs/control")
 

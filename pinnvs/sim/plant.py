@@ -300,7 +300,10 @@ class Plant:
         outer tick). With ``sense=True`` the sensor is evaluated on the last step only, which is
         the only one :meth:`measure` reads (same value: the sensor is stateless).
         """
-        if not (math.isfinite(thrust_N) and math.isfinite(mx) and math.isfinite(my)
+        # one check for the common case (a NaN or inf in any makes the sum non-finite), the
+        # four only when it fails (a sum of huge finite values can overflow)
+        if not math.isfinite(thrust_N + mx + my + mz) and not (
+                math.isfinite(thrust_N) and math.isfinite(mx) and math.isfinite(my)
                 and math.isfinite(mz)):
             raise ValueError(f"non-finite command: thrust {thrust_N!r} N, moments "
                              f"({mx!r}, {my!r}, {mz!r}) N m")
@@ -326,8 +329,20 @@ class Plant:
                     and self._qpos.item(2) - self.geometry.leg_drop_m
                     > self._contact_ceiling_m and (self.agv_trajectory is None or d.time
                                                    - self._agv_t < self.agv_update_s - 1e-9)):
-                self._mj_steps(n, sense)   # high, AGV not due: _before_hold has nothing
-                return                     # to do, one chunk (the loop below, inlined)
+                # high, AGV not due: _before_hold has nothing to do, one chunk (the loop
+                # below and _mj_steps, inlined)
+                m, opt, no_sensor = self.model, self._opt, self._no_sensor
+                if sense:
+                    if n > 1:
+                        opt.disableflags |= no_sensor
+                        mujoco.mj_step(m, d, nstep=n - 1)
+                        opt.disableflags &= ~no_sensor
+                    mujoco.mj_step(m, d)
+                else:
+                    opt.disableflags |= no_sensor
+                    mujoco.mj_step(m, d, nstep=n)
+                    opt.disableflags &= ~no_sensor
+                return
             while n > 0:   # effect holds: contacts on/off and the AGV checked before each
                 self._before_hold()
                 k = min(n, self.hold_steps)

@@ -194,6 +194,13 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
     isfinite = math.isfinite
     # the inner loop's calls, bound once (250 Hz: attribute look-ups add up)
     attitude_rates, step_n = plant.attitude_rates, plant.step_n
+    # without rate noise Plant.attitude_rates() is the rigid body's state: read it here from
+    # views bound once (the same floats, without a call and four array look-ups per tick)
+    exact_rates = not plant.estimator_noise.sigma_w_radps > 0.0
+    q_view, w_view = d.qpos[3:7], d.qvel[3:6]
+    has_agv = plant.agv_trajectory is not None
+    agv_path_state, agv_top_m = plant._agv_path_state, float(plant.geometry.agv_top_m)
+    tx = ty = tvx = tvy = 0.0          # the AGV's centre and velocity without a trajectory
     att_moments, rate_moments = att.moments_f, rate_ctrl.moments_f
     try:
         for k in range(n_outer):
@@ -214,11 +221,13 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
                     row[15:18] = [m_ / (n_inner * n_log) for m_ in msum]
                     rows.append(row)
                 msum = [0.0, 0.0, 0.0]
-                c, vt, _ = plant.agv_state()
+                # the AGV as plant.agv_state() gives it (same time: meas.t), in floats
+                if has_agv:
+                    tx, ty, tvx, tvy, _ = agv_path_state(meas.t)
                 row = [meas.t, *meas.p_world.tolist(), *meas.v_world.tolist(),
                        *meas.q_wb.tolist(), *meas.w_body.tolist(), cmd.thrust_N, 0.0, 0.0, 0.0,
                        *frame.uv_px.ravel().tolist(), float(frame.visible), meas.range_m,
-                       *c.tolist(), *vt.tolist()]
+                       tx, ty, agv_top_m, tvx, tvy]
             # which inner loop: 0 attitude setpoint, 1 rate setpoint, 2 moments held
             if cmd.q_des_wb is not None:
                 mode, q_des, yaw_rate = 0, _floats(cmd.q_des_wb), cmd.yaw_rate_des
@@ -234,7 +243,10 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
                     t_frame = n_frames / camera_hz - tick_eps
                     if frame.image is not None and len(images) < keep_images:
                         images.append(frame.image)
-                q, w = attitude_rates()
+                if exact_rates:
+                    q, w = q_view.tolist(), w_view.tolist()
+                else:
+                    q, w = attitude_rates()
                 if mode == 0:
                     Mx, My, Mz = att_moments(q, w, q_des, yaw_rate)
                 elif mode == 1:
