@@ -21,6 +21,16 @@ give the noise floor of each residual component: "the model fails" means a resid
 that floor. The pixel residual's floor is estimated on the residual itself (its noise comes
 from the logged pose as much as from the pixels). No floor is taken below
 :data:`RESOLUTION` (0.005 m/s^2, 0.005 rad/s^2, 0.1 px).
+
+**Held-out floor and the error beyond noise.** The same estimator, run on the held-out rows
+alone (:func:`heldout_floor`: the log rows from the split on, same filter gain, same
+resolution limits), gives the noise floor of the held-out error, per component, in the
+units of the residual after the same Savitzky-Golay filter. Per channel it combines as the
+error does (:func:`channel_floor`: the root sum of squares over the components for the RMS of
+a vector norm; the root mean square over the components for the corner accelerations). White
+noise no model can predict adds its power to the residual's, so the part of a held-out RMS
+error that a model *can* remove is the **error beyond noise** (:func:`error_beyond_noise`)
+``e_beyond = sqrt(max(rms^2 - floor^2, 0))``.
 """
 from __future__ import annotations
 
@@ -47,7 +57,8 @@ RESOLUTION = {"accel_world": 0.005, "alpha_body": 0.005, "pixel": 0.1, "pixel_ac
 UNSMOOTHED = ("pixel", "pixel_accel")
 
 __all__ = ["RESOLUTION", "UNSMOOTHED", "LogData", "prepare", "smoothing_window",
-           "robust_noise_sigma", "smooth", "height_over_surface_m"]
+           "robust_noise_sigma", "smooth", "height_over_surface_m", "smoothed_rate_floor",
+           "heldout_floor", "channel_floor", "error_beyond_noise"]
 
 
 @dataclass
@@ -61,6 +72,9 @@ class LogData:
         window: Savitzky-Golay window [samples] (odd).
         floor: noise floor of each smoothed residual component, per channel.
         sigma_meas: estimated measurement noise of ``v`` [m/s], ``w`` [rad/s], pixels [px].
+        noise_src: per channel, the per-row series whose noise gives its floor (``v`` and
+            ``w`` per log row; the marker-centre residual [px] and the corners [px] per
+            interval, NaN where unusable), for :func:`heldout_floor`.
     """
 
     sig: Signals
@@ -68,6 +82,7 @@ class LogData:
     window: int
     floor: dict[str, np.ndarray]
     sigma_meas: dict[str, np.ndarray]
+    noise_src: dict[str, np.ndarray] | None = None
 
     def __len__(self) -> int:
         return len(self.sig)
@@ -100,6 +115,74 @@ def robust_noise_sigma(x: np.ndarray) -> np.ndarray:
         return np.full(x.shape[1:], np.nan)
     med = np.median(d2, axis=0)
     return np.median(np.abs(d2 - med), axis=0) / (0.6745 * np.sqrt(6.0))
+
+
+def smoothed_rate_floor(x: np.ndarray, dt_s: float, window: int) -> np.ndarray:
+    """Noise floor of ``smooth(diff(x) / dt_s, window)`` per column of ``x`` (white noise of
+    ``x`` estimated by :func:`robust_noise_sigma`, carried through the exact linear filter:
+    difference, divide by ``dt_s`` [s], Savitzky-Golay order 2)."""
+    h = savgol_coeffs(window, 2)
+    gain = np.sqrt(np.sum(np.diff(np.concatenate([[0.0], h, [0.0]])) ** 2)) / dt_s
+    return robust_noise_sigma(x) * gain
+
+
+def _corner_floor(corners: np.ndarray, window: int, dt_s: float) -> np.ndarray:
+    """Floor (8,) [px/s^2] of the Savitzky-Golay corner accelerations from corners (n, 4, 2)."""
+    s_c = np.array([np.nanmedian(robust_noise_sigma(corners[:, :, j])) for j in (0, 1)])
+    h2 = savgol_coeffs(window, 2, deriv=2, delta=dt_s, use="dot")
+    return np.tile(np.nan_to_num(s_c, nan=1.0), 4) * float(np.sqrt(np.sum(h2 ** 2)))
+
+
+def _channel_floors(src: dict[str, np.ndarray], dt_s: float, window: int
+                    ) -> dict[str, np.ndarray]:
+    """The floor of each channel from its noise series (see :class:`LogData.noise_src`)."""
+    out = {}
+    for c in ("accel_world", "alpha_body"):
+        if c in src:
+            out[c] = smoothed_rate_floor(src[c], dt_s, window)
+    if "pixel" in src:
+        r = src["pixel"][np.all(np.isfinite(src["pixel"]), axis=1)]
+        out["pixel"] = np.nan_to_num(robust_noise_sigma(r) if len(r) > 10
+                                     else np.full(2, np.nan), nan=1.0)
+    if "pixel_accel" in src:
+        c_ok = src["pixel_accel"][np.all(np.isfinite(src["pixel_accel"]), axis=(1, 2))]
+        if len(c_ok) > 10:      # else: too few visible rows to estimate (caller falls back)
+            out["pixel_accel"] = _corner_floor(c_ok, window, dt_s)
+    return {c: np.maximum(np.nan_to_num(f, nan=RESOLUTION[c]), RESOLUTION[c])
+            for c, f in out.items()}
+
+
+def heldout_floor(ld: LogData, split: int) -> dict[str, np.ndarray]:
+    """Noise floor of each residual component on the held-out intervals ``split:`` only (the
+    estimator of :func:`prepare` on those rows: same units, same filter, same resolution
+    limits). A log prepared without noise series falls back to the whole-log floor."""
+    if not ld.noise_src:
+        return dict(ld.floor)
+    dt_s = float(np.median(ld.sig.dt))
+    # v, w per log row (rows split.. give the intervals split..); image series per interval
+    src = {c: x[split:] for c, x in ld.noise_src.items()}
+    fl = _channel_floors(src, dt_s, ld.window)
+    return {c: fl.get(c, ld.floor[c]) for c in ld.floor}
+
+
+def channel_floor(floor_components: np.ndarray, channel: str) -> float:
+    """The floor of a channel's held-out error from its components' floors, combined as the
+    error is: RMS of a vector norm (translational, rotational, pixel) -> root sum of squares;
+    RMS over the components (corner accelerations, ``pixel_accel``) -> root mean square."""
+    f = np.asarray(floor_components, dtype=float)
+    return float(np.sqrt(np.mean(f ** 2)) if channel == "pixel_accel"
+                 else np.sqrt(np.sum(f ** 2)))
+
+
+def error_beyond_noise(rms_error: float, floor: float) -> float:
+    """The part of an RMS error beyond white noise of RMS ``floor`` (same units):
+    ``sqrt(max(rms^2 - floor^2, 0))``. Noise no model predicts adds its power to the error's,
+    so this is what a model can still remove (0 when the error is within the noise)."""
+    if not (np.isfinite(rms_error) and np.isfinite(floor)):
+        return float("nan")
+    if floor < 0:
+        raise ValueError(f"noise floor must be >= 0, got {floor!r}")
+    return float(np.sqrt(max(rms_error ** 2 - floor ** 2, 0.0)))
 
 
 def _avg_quat(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
@@ -187,9 +270,9 @@ def prepare(log: FlightLog, smooth_s: float = 0.4) -> LogData:
             "alpha_body": np.diff(w, axis=0) / dt[:, None]}
     sigma = {"accel_world": robust_noise_sigma(v), "alpha_body": robust_noise_sigma(w)}
     # exact noise gain of difference / dt followed by Savitzky-Golay smoothing
-    h = savgol_coeffs(window, 2)
-    gain = np.sqrt(np.sum(np.diff(np.concatenate([[0.0], h, [0.0]])) ** 2)) / dt_med
-    floor = {c: sigma[c] * gain for c in sigma}
+    floor = {"accel_world": smoothed_rate_floor(v, dt_med, window),
+             "alpha_body": smoothed_rate_floor(w, dt_med, window)}
+    noise_src = {"accel_world": v, "alpha_body": w}
     # image channel: the marker centre against the nominal projection of the target
     if log.has_image and log.has_target:
         corners = log.pixels                                       # (N+1, 4, 2) [px]
@@ -217,6 +300,7 @@ def prepare(log: FlightLog, smooth_s: float = 0.4) -> LogData:
         s_px = robust_noise_sigma(r_px[ok]) if ok.sum() > 10 else np.full(2, np.nan)
         floor["pixel"] = np.nan_to_num(s_px, nan=1.0)
         sigma["pixel"] = s_px
+        noise_src["pixel"] = np.where(ok[:, None], r_px, np.nan)
         # image-feature accelerations (pinnvs.effects.image_motion): at the rows t_k
         tv = np.column_stack([log.col("tvx", "tvy"), np.zeros(len(t))])
         ok_raw = vis[:-1]
@@ -233,14 +317,14 @@ def prepare(log: FlightLog, smooth_s: float = 0.4) -> LogData:
             # noise of the corners (second differences of the raw pixels, u and v apart)
             # through the Savitzky-Golay second derivative
             c_ok = corners[:-1][ok_raw]
-            s_c = np.array([np.nanmedian(robust_noise_sigma(c_ok[:, :, j])) for j in (0, 1)])
-            h2 = savgol_coeffs(window, 2, deriv=2, delta=dt_med, use="dot")
-            floor["pixel_accel"] = np.tile(np.nan_to_num(s_c, nan=1.0), 4) \
-                * float(np.sqrt(np.sum(h2 ** 2)))
-            sigma["pixel_accel"] = np.tile(s_c, 4)
+            floor["pixel_accel"] = _corner_floor(c_ok, window, dt_med)
+            sigma["pixel_accel"] = np.tile(
+                [np.nanmedian(robust_noise_sigma(c_ok[:, :, j])) for j in (0, 1)], 4)
+            noise_src["pixel_accel"] = np.where(ok_raw[:, None, None], corners[:-1], np.nan)
     floor = {c: np.maximum(np.nan_to_num(f, nan=RESOLUTION[c]), RESOLUTION[c])
              for c, f in floor.items()}
-    return LogData(sig=sig, meas=meas, window=window, floor=floor, sigma_meas=sigma)
+    return LogData(sig=sig, meas=meas, window=window, floor=floor, sigma_meas=sigma,
+                   noise_src=noise_src)
 
 
 def channel_names() -> tuple[str, ...]:

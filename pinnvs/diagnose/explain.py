@@ -44,6 +44,16 @@ the flight does not excite it, and the report names a flight that would.
 window before the split); the last 30 % are never used to fit, and every explained share and
 error before/after is measured there.
 
+**Error beyond noise.** Beside each raw held-out RMS error (``error_before``, ``error_after``)
+the diagnosis reports the error *beyond noise* (``error_beyond_noise_before``/``_after``):
+``sqrt(max(rms^2 - floor^2, 0))``, with ``floor`` the noise floor of that channel estimated on
+the held-out rows alone, in the same units and after the same filter as the RMS
+(:func:`pinnvs.diagnose.data.heldout_floor`, combined over the components as the error is,
+:func:`~pinnvs.diagnose.data.channel_floor`; reported as ``heldout_floor``). Measurement noise
+is in the raw error before and after alike, and no model removes it: when the floor is
+comparable with the effect, a raw error cannot halve however right the model, while the error
+beyond noise can.
+
 **Explained share** (``explained_fraction``). For each effect, on the held-out rows of the
 channels it acts on (translational, rotational, pixel): the residual power with all the other
 selected effects, minus that with this one added too, divided by the residual power of the
@@ -63,7 +73,8 @@ from ..effects.base import REGISTRY, Effect
 from ..effects.signals import CHANNEL_UNITS, CHANNELS
 from ..logs import FlightLog
 from .compare import residuals, rms
-from .data import UNSMOOTHED, LogData, prepare, robust_noise_sigma
+from .data import (UNSMOOTHED, LogData, channel_floor, error_beyond_noise, heldout_floor,
+                   prepare, robust_noise_sigma)
 from .models import AugmentedModel, FittedEffect, Model, NominalModel
 
 __all__ = ["DEFAULT_LIBRARY", "Finding", "Diagnosis", "diagnose", "design"]
@@ -115,6 +126,11 @@ class Diagnosis:
     split_index: int
     #: the held-out intervals the errors before/after are measured on (outliers left out)
     test_rows: np.ndarray | None = None
+    #: noise floor of each channel's held-out error (same keys and units as the errors)
+    heldout_floor: dict[str, float] = field(default_factory=dict)
+    #: the held-out errors beyond that floor: sqrt(max(rms^2 - floor^2, 0))
+    error_beyond_noise_before: dict[str, float] = field(default_factory=dict)
+    error_beyond_noise_after: dict[str, float] = field(default_factory=dict)
 
     @property
     def significant(self) -> list[Finding]:
@@ -137,6 +153,9 @@ class Diagnosis:
                              "undetermined": list(f.undetermined),
                              "message": f.message} for f in self.findings],
                 "error_before": dict(self.error_before), "error_after": dict(self.error_after),
+                "error_beyond_noise_before": dict(self.error_beyond_noise_before),
+                "error_beyond_noise_after": dict(self.error_beyond_noise_after),
+                "heldout_floor": dict(self.heldout_floor),
                 "noise_floor": self.noise_floor, "n_fit": self.n_fit, "n_test": self.n_test}
 
     def table(self) -> str:
@@ -147,17 +166,27 @@ class Diagnosis:
                            + (f" {f.units[k]}" if f.units.get(k, "-") != "-" else "")
                            for k, v in f.params.items()) if f.significant else f.message
             lines.append(f"{f.name:<16} {f.status:<16} {100 * f.explained_fraction:6.1f}%  {ps}")
-        eb, ea = self.error_before, self.error_after
         lines.append("")
-        lines.append("held-out RMS one-step error     before      after")
-        lines.append(f"  translational [m/s^2]     {eb['translational']:9.4f}  {ea['translational']:9.4f}")
-        lines.append(f"  rotational [rad/s^2]      {eb['rotational']:9.4f}  {ea['rotational']:9.4f}")
-        if "pixel" in eb:
-            lines.append(f"  pixel [px]                {eb['pixel']:9.4f}  {ea['pixel']:9.4f}")
-        if "pixel_accel" in eb:
-            lines.append(f"  corner accel [px/s^2]     {eb['pixel_accel']:9.4f}  "
-                         f"{ea['pixel_accel']:9.4f}")
+        lines.append("held-out RMS one-step error    before      after   floor   "
+                     "beyond noise: before   after")
+        for ch, label in _TABLE_ROWS:
+            if ch not in self.error_before:
+                continue
+            bb = self.error_beyond_noise_before.get(ch, float("nan"))
+            ba = self.error_beyond_noise_after.get(ch, float("nan"))
+            lines.append(f"  {label:<26}{self.error_before[ch]:9.4f}  "
+                         f"{self.error_after[ch]:9.4f} {self.heldout_floor.get(ch, np.nan):7.4f}"
+                         f"   {bb:19.4f} {ba:7.4f}")
         return "\n".join(lines)
+
+
+#: the error table's rows: channel key and its label with unit
+_TABLE_ROWS = (("translational", "translational [m/s^2]"), ("rotational", "rotational [rad/s^2]"),
+               ("pixel", "pixel [px]"), ("pixel_accel", "corner accel [px/s^2]"))
+
+#: error key -> the residual channel of :mod:`pinnvs.diagnose.data` it is measured on
+_ERROR_CHANNEL = {"translational": "accel_world", "rotational": "alpha_body",
+                  "pixel": "pixel", "pixel_accel": "pixel_accel"}
 
 
 # -------------------------------------------------------------------------------------------
@@ -604,6 +633,11 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
     t_rows = (np.arange(n) >= split) & keep_t
     err_before = _error(residuals(ld, base), t_rows)
     err_after = _error(residuals(ld, after), t_rows)
+    fl_comp = heldout_floor(ld, split)
+    fl_held = {k: channel_floor(fl_comp[_ERROR_CHANNEL[k]], _ERROR_CHANNEL[k])
+               for k in err_before if _ERROR_CHANNEL[k] in fl_comp}
+    beyond_before = {k: error_beyond_noise(err_before[k], fl_held[k]) for k in fl_held}
+    beyond_after = {k: error_beyond_noise(err_after[k], fl_held[k]) for k in fl_held}
 
     # ---- findings ---------------------------------------------------------------------------
     findings: list[Finding] = []
@@ -663,7 +697,9 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
     return Diagnosis(findings=findings, error_before=err_before, error_after=err_after,
                      model_before=base, model_after=after, fitted=fitted, noise_floor=floor,
                      n_fit=int(np.sum(np.arange(n) < split - gap)), n_test=int(t_rows.sum()),
-                     data=ld, split_index=split, test_rows=t_rows)
+                     data=ld, split_index=split, test_rows=t_rows, heldout_floor=fl_held,
+                     error_beyond_noise_before=beyond_before,
+                     error_beyond_noise_after=beyond_after)
 
 
 def _default_ok(cls) -> bool:
