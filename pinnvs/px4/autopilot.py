@@ -73,6 +73,25 @@ def check_loopback(host: str) -> str:
     return LOOPBACK
 
 
+def datagrams_from(sock, peer, timeout_s: float = 0.0):
+    """Yield every datagram waiting on ``sock`` that came from ``peer`` (others are skipped),
+    waiting up to ``timeout_s`` [s] for the first; stops when the socket is drained, or when
+    the far end is not (yet) listening (ICMP port unreachable on loopback)."""
+    try:
+        ready, _, _ = select.select([sock], [], [], max(timeout_s, 0.0))
+    except InterruptedError:
+        return
+    if not ready:
+        return
+    while True:
+        try:
+            data, addr = sock.recvfrom(65535)
+        except (BlockingIOError, InterruptedError, ConnectionError):
+            return
+        if addr == peer:
+            yield data
+
+
 @dataclass(frozen=True)
 class AttitudeSetpoint:
     """Offboard attitude + thrust setpoint (ENU/FLU, SI): ``q_wb``, ``thrust_N`` [N],

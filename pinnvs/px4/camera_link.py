@@ -37,7 +37,6 @@ and dropped.
 from __future__ import annotations
 
 import math
-import select
 import socket
 import struct
 import time
@@ -342,19 +341,8 @@ class UdpCameraLink(CameraLink):
         self.sock.sendto(encode_subscribe(), self.addr)
 
     def _pump(self, timeout_s: float = 0.0) -> None:
-        try:
-            ready, _, _ = select.select([self.sock], [], [], max(timeout_s, 0.0))
-        except InterruptedError:
-            ready = []
-        if not ready:
-            return
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError, ConnectionError):
-                return
-            if addr != self.addr:
-                continue
+        from .autopilot import datagrams_from
+        for data in datagrams_from(self.sock, self.addr, timeout_s):
             try:
                 kind, msg = decode_message(data)
             except CameraLinkError:

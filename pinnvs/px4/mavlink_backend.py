@@ -31,7 +31,7 @@ import weakref
 import numpy as np
 
 from ..params import TABLE_I, MultirotorParams
-from .autopilot import LOOPBACK, check_loopback, reset_parser
+from .autopilot import LOOPBACK, check_loopback, datagrams_from, reset_parser
 from .commander import CommandResult, Px4Timing
 from .conventions import (TYPE_MASK_ATTITUDE_THRUST, TYPE_MASK_RATES_THRUST,
                           TYPE_MASK_YAW_RATE_IGNORE, Px4Mode, attitude_target_to_px4,
@@ -190,21 +190,7 @@ class MavlinkFlight(FlightInterface):
     def _pump(self, timeout_s: float = 0.0) -> None:
         """Receive whatever has arrived (waiting up to ``timeout_s`` for the first datagram)."""
         self._heartbeat_if_due()
-        try:
-            ready, _, _ = select.select([self.sock], [], [], max(timeout_s, 0.0))
-        except InterruptedError:
-            ready = []
-        if not ready:
-            return
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return
-            except ConnectionRefusedError:      # autopilot not (yet) listening
-                return
-            if addr != self.addr:
-                continue
+        for data in datagrams_from(self.sock, self.addr, timeout_s):
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except Exception:
