@@ -137,7 +137,6 @@ class StateLayout:
 
 
 # --- small helpers on nested lists (any backend) --------------------------------------------
-_matvec, _matmul, _transpose, _cross = matvec, matmul, transpose, cross
 
 _R_BC = [[float(x) for x in row] for row in R_BODY_CAM_NOMINAL]  # camera -> body
 _C2 = [[_R_BC[0][0], _R_BC[1][0]], [_R_BC[0][1], _R_BC[1][1]]]    # body xy -> camera xy
@@ -157,7 +156,7 @@ def r_cam_uav(be, psi):
     """
     cp, sp = be.cos(psi), be.sin(psi)
     rzt = [[cp, sp], [-sp, cp]]
-    return _matmul(_C2, rzt)
+    return matmul(_C2, rzt)
 
 
 def _split_state(be, eta, n):
@@ -201,7 +200,7 @@ def advs_derivative_paper(eta, u, n_points: int = 4, params: MultirotorParams = 
     d = None if disturbance is None else be.split(disturbance)
     acc = _inner_loop(rates, uu, params, d)            # [x_dd, y_dd, z_dd, eul_dd...]
     R2 = r_cam_uav(be, euler[2])
-    a_cam = _matvec(R2, acc[0:2])                        # R_cam^UAV eta_pos_dd
+    a_cam = matvec(R2, acc[0:2])                        # R_cam^UAV eta_pos_dd
     # R_cam^UAV eta_pos_dot from r_dot = -(f/h) R_cam^UAV eta_pos_dot (mean over the points)
     n = n_points
     nu_x = -(h / f_px) * sum(r_dot[2 * i] for i in range(n)) / n
@@ -224,8 +223,8 @@ def _body_rates(be, euler, rates, euler_acc):
     W = [[1.0, 0.0, -st], [0.0, cf, sf * ct], [0.0, -sf, cf * ct]]
     Wd = [[0.0, 0.0, -ct * td], [0.0, -sf * pd, cf * ct * pd - sf * st * td],
           [0.0, -cf * pd, -sf * ct * pd - cf * st * td]]
-    w = _matvec(W, rates)
-    wd = [a + b for a, b in zip(_matvec(W, euler_acc), _matvec(Wd, rates))]
+    w = matvec(W, rates)
+    wd = [a + b for a, b in zip(matvec(W, euler_acc), matvec(Wd, rates))]
     return w, wd
 
 
@@ -238,13 +237,13 @@ def camera_twist(be, euler, rates, euler_acc, v_world, a_world):
     ``(V, A, R_wc)`` as lists (any backend).
     """
     R_wb = rotation_world_body(be, *euler)
-    R_wc = _matmul(R_wb, _R_BC)
-    R_cw = _transpose(R_wc)
-    R_cb = _transpose(_R_BC)
+    R_wc = matmul(R_wb, _R_BC)
+    R_cw = transpose(R_wc)
+    R_cb = transpose(_R_BC)
     w_b, wd_b = _body_rates(be, euler, rates, euler_acc)
     nu_c, w_c = twist_of_camera(R_wb, w_b, v_world, _R_BC)
-    nud_c = [a - b for a, b in zip(_matvec(R_cw, a_world), _cross(w_c, nu_c))]
-    return nu_c + w_c, nud_c + _matvec(R_cb, wd_b), R_wc
+    nud_c = [a - b for a, b in zip(matvec(R_cw, a_world), cross(w_c, nu_c))]
+    return nu_c + w_c, nud_c + matvec(R_cb, wd_b), R_wc
 
 
 def advs_derivative_full(eta, u, n_points: int = 4, params: MultirotorParams = TABLE_I,
@@ -264,9 +263,9 @@ def advs_derivative_full(eta, u, n_points: int = 4, params: MultirotorParams = T
     acc = _inner_loop(rates, uu, params, d)
     f = f_px
     R_wb = rotation_world_body(be, *euler)
-    R_wc = _matmul(R_wb, _R_BC)
-    R_cw = _transpose(R_wc)
-    w_c = _matvec(_transpose(_R_BC), _body_rates(be, euler, rates, acc[3:6])[0])
+    R_wc = matmul(R_wb, _R_BC)
+    R_cw = transpose(R_wc)
+    w_c = matvec(transpose(_R_BC), _body_rates(be, euler, rates, acc[3:6])[0])
     # per-point depth on the plane, and least squares for the horizontal velocity
     depths, N11, N12, N22, b1, b2 = [], 0.0, 0.0, 0.0, 0.0, 0.0
     for i in range(n_points):

@@ -27,7 +27,6 @@ The component-level functions (:func:`interaction_rows`, :func:`second_order_ent
 from __future__ import annotations
 
 from dataclasses import dataclass
-from fractions import Fraction
 from functools import lru_cache
 
 import numpy as np

@@ -13,7 +13,6 @@ limited to ``rate_max``. The gains are chosen and checked in :mod:`pinnvs.contro
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np

@@ -63,7 +63,7 @@ power in channels it cannot touch. Findings are ranked best first by selection, 
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np

@@ -21,7 +21,7 @@ from typing import Callable
 import numpy as np
 
 from .base import Effect
-from .catalog import (CameraFocal, CameraTilt, GaussianDisturbance, LinearDrag, MotorLag,
+from .catalog import (CameraFocal, CameraTilt, GaussianDisturbance, MotorLag,
                       PixelLatency, PixelNoise, PolynomialDrag, PrincipalPoint,
                       PropellerAsymmetry, PropellerElasticity, QuadraticDrag, ThrustScale,
                       TorqueBias, Wind)
