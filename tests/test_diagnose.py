@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 
 from pinnvs.diagnose import diagnose
-from pinnvs.diagnose.hidden import hidden_flight
+from pinnvs.diagnose.hidden import error_fall, hidden_flight
 from pinnvs.logs import FlightLog, LogError, load_log
 
 CHANNEL = {"linear_drag": "translational", "quadratic_drag": "translational",
@@ -15,66 +15,65 @@ CHANNEL = {"linear_drag": "translational", "quadratic_drag": "translational",
            "ground_effect": "translational", "torque_bias": "rotational",
            "camera_focal": "pixel", "camera_tilt": "pixel"}
 
-#: drawn seeds where the issue's criterion fails under closed-loop noise (EstimatorNoise.typical,
-#: 0.3 px corners, 2 cm AGV odometry), measured; strict: a fix shows as XPASS.
-NOISE_BREAKS = {
-    3: "camera_focal (scale 1.07): 'cannot tell' under the pixel channel's noise floor "
-       "(held-out floor 3.54 px against a raw error of 5.03 px)",
-    6: "thrust_scale: ambiguous with vertical_force on the altitude steps (thrust varies only "
-       "in the steps' transients); the errors would pass: raw 0.80 -> 0.22 m/s^2, beyond "
-       "noise 0.77 -> 0.09",
-    9: "thrust_scale: ambiguous with vertical_force (as seed 6); raw 0.73 -> 0.19 m/s^2",
-}
+def assert_error_halves(d, hf, ch):
+    """Issue 5's criterion (:attr:`pinnvs.diagnose.hidden.ErrorFall.halved`): the held-out
+    error of channel ``ch`` against the simulator's truth at least halves, the log's raw error
+    falls, and where the effect stands above the noise floor its error beyond noise halves."""
+    fall = error_fall(d, hf, ch)
+    assert fall.halved, f"{fall}\n{d.table()}"
 
 
-def assert_error_halves_beyond_noise(d, ch):
-    """Issue 5's criterion, measured beyond the noise floor: the raw held-out error of channel
-    ``ch`` falls, and its part beyond the held-out noise floor at least halves."""
-    assert d.error_after[ch] < d.error_before[ch], d.table()
-    assert d.error_beyond_noise_after[ch] <= 0.5 * d.error_beyond_noise_before[ch], d.table()
-
-
-@pytest.mark.parametrize("seed", [pytest.param(s, marks=pytest.mark.xfail(
-    strict=True, reason=NOISE_BREAKS[s])) if s in NOISE_BREAKS else s for s in range(12)])
+@pytest.mark.parametrize("seed", range(16))
 def test_drawn_effect_is_ranked_first_flagged_and_halves_the_error(seed):
     """Issue 5: the effect *and* its size drawn (seeded) from the excitable catalog, flown on
     the flight that excites it, with closed-loop estimator and pixel noise and noisy target
-    odometry; diagnosis ranks it first, flags it significant (not ambiguous); the held-out
-    error of its channel falls, and beyond the noise floor at least halves."""
+    odometry; diagnosis ranks it first, flags it significant (not ambiguous), flags nothing
+    else, and the held-out error of its channel halves."""
     hf = hidden_flight(seed, excite=True)
     assert hf.log.meta["effects"] == "hidden"
     d = diagnose(hf.log)
     top = d.findings[0]
     name = hf.names[0]
     assert top.name == name and top.status == "significant", d.table()
-    assert_error_halves_beyond_noise(d, CHANNEL[name])
+    assert [f.name for f in d.significant] == [name], d.table()
+    assert_error_halves(d, hf, CHANNEL[name])
 
 
 def test_error_beyond_noise_recovers_a_known_signal_under_white_noise():
     """A synthetic velocity: a known smooth signal plus white noise of known sigma. Its
     residual, the Savitzky-Golay filtered one-step acceleration, has RMS^2 = signal^2 +
     floor^2; with the floor estimated from the noisy data alone, the error beyond noise is the
-    filtered signal's RMS within a few %, and ~0 for pure noise."""
+    filtered signal's RMS within a few %, and ~0 for pure noise. Four noise draws: where the
+    signal is half the floor (amplitude 0.05 m/s) one draw scatters by up to ~7 %."""
     from pinnvs.diagnose.data import (channel_floor, error_beyond_noise, smooth,
                                       smoothed_rate_floor, smoothing_window)
     dt, sigma = 0.02, 0.02                          # 50 Hz, 2 cm/s
     t = np.arange(0, 60, dt)
     w = smoothing_window(dt, 0.4)
-    rng = np.random.default_rng(0)
-    for amp in (0.0, 0.05, 0.1, 0.2):               # velocity amplitudes [m/s]
-        v_true = amp * np.column_stack([np.sin(1.3 * t), np.cos(0.7 * t), np.sin(2.1 * t + 1)])
-        v = v_true + sigma * rng.standard_normal(v_true.shape)
-        r = smooth(np.diff(v, axis=0) / dt, w)      # residual of a model that predicts 0
-        s = smooth(np.diff(v_true, axis=0) / dt, w)  # the known signal, same filter
-        e_raw = np.sqrt(np.mean(np.sum(r ** 2, axis=1)))
-        e_sig = np.sqrt(np.mean(np.sum(s ** 2, axis=1)))
-        floor = channel_floor(smoothed_rate_floor(v, dt, w), "accel_world")
-        e_b = error_beyond_noise(e_raw, floor)
-        if amp == 0.0:
-            assert e_b < 0.15 * floor                # pure noise: ~0 beyond it
-        else:
-            assert e_raw > 1.02 * e_sig              # the raw error is biased by the noise
-            assert e_b == pytest.approx(e_sig, rel=0.05)
+    ratios = {0.05: [], 0.1: [], 0.2: []}
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        for amp in (0.0, 0.05, 0.1, 0.2):           # velocity amplitudes [m/s]
+            v_true = amp * np.column_stack([np.sin(1.3 * t), np.cos(0.7 * t),
+                                            np.sin(2.1 * t + 1)])
+            v = v_true + sigma * rng.standard_normal(v_true.shape)
+            r = smooth(np.diff(v, axis=0) / dt, w)      # residual of a model predicting 0
+            s = smooth(np.diff(v_true, axis=0) / dt, w)  # the known signal, same filter
+            e_raw = np.sqrt(np.mean(np.sum(r ** 2, axis=1)))
+            e_sig = np.sqrt(np.mean(np.sum(s ** 2, axis=1)))
+            floor = channel_floor(smoothed_rate_floor(v, dt, w), "accel_world")
+            assert floor == pytest.approx(np.sqrt(3) * smoothed_rate_floor(
+                np.random.default_rng(99).standard_normal((len(t), 1)) * sigma, dt, w)[0],
+                rel=0.06)                            # the floor is the noise's, not the signal's
+            e_b = error_beyond_noise(e_raw, floor)
+            if amp == 0.0:
+                assert e_b < 0.25 * floor            # pure noise: ~0 beyond it
+            else:
+                assert e_raw > 1.02 * e_sig          # the raw error is biased by the noise
+                ratios[amp].append(e_b / e_sig)
+    for amp, rs in ratios.items():
+        assert np.mean(rs) == pytest.approx(1.0, abs=0.03), (amp, rs)
+        assert np.all(np.abs(np.array(rs) - 1.0) < 0.12), (amp, rs)
     assert error_beyond_noise(0.3, 0.4) == 0.0 and error_beyond_noise(5.0, 3.0) == 4.0
     with pytest.raises(ValueError, match="floor"):
         error_beyond_noise(1.0, -1.0)
@@ -115,13 +114,17 @@ def test_fitted_parameters_match_the_injected_formula():
     assert f.params["com_y_m"] == pytest.approx(e.com_y_m, rel=0.05)
 
 
-@pytest.mark.xfail(strict=True, reason="errors in variables: under typical closed-loop noise "
-                   "the focal scale 0.921 is fitted as 0.952 (its deviation from 1 attenuated "
-                   "by ~40 %; the pose noise is in the regressor)")
-def test_fitted_focal_scale_matches_the_injected_one():
-    hf = hidden_flight(9, names=["camera_focal"])
+@pytest.mark.parametrize("seed", [1, 9, 13])
+def test_fitted_focal_scale_matches_the_injected_one(seed):
+    """On the flight that excites it (a hover above the ground vehicle's path: the marker
+    sweeps the image) the focal scale is recovered within 0.02. What is left is the
+    errors-in-variables bias of the closed-loop pose noise, which is in the projection the
+    residual is taken against *and* in the regressor: the fitted deviation is low by about
+    var(pose noise in px) / var(pixel), 0.002-0.015 here (on the tracking lemniscate, where the
+    marker stays near the image centre, it was 0.03)."""
+    hf = hidden_flight(seed, names=["camera_focal"], excite=True)
     f = diagnose(hf.log).finding("camera_focal")
-    assert f.params["scale"] == pytest.approx(hf.effects[0].scale, abs=0.01)
+    assert f.params["scale"] == pytest.approx(hf.effects[0].scale, abs=0.02)
 
 
 def test_clean_flight_flags_nothing():

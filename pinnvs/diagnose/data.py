@@ -15,11 +15,17 @@ residual and regressors alike keeps the linear fit unbiased.
 **Noise floor.** The measurement noise ``sigma`` of ``v`` (and ``w``, and the pixels) is
 estimated from the data by the robust second-difference estimator
 ``sigma = MAD(Delta^2 x) / (0.6745 sqrt(6))`` (for a smooth signal plus white noise, the
-second difference is dominated by the noise, whose variance it multiplies by 6). It is
+second difference is dominated by the noise, whose variance it multiplies by 6). For ``v``
+and ``w`` it runs on the model's residual integrated back to m/s and rad/s
+(:func:`integrated_residual`: the measurement minus what the model predicts of its change),
+not on ``v`` and ``w`` themselves: on a vehicle flown on noisy estimates, the controller's
+commands jitter and the vehicle's true velocity and rate jitter with them, faster than any
+smoothing; second differences of ``w`` count that commanded motion as noise (by ~2x on our
+closed-loop logs), while the model predicts it from the logged commands. The estimate is
 carried through the exact linear filter (difference, divide by ``dt``, Savitzky-Golay) to
 give the noise floor of each residual component: "the model fails" means a residual beyond
-that floor. The pixel residual's floor is estimated on the residual itself (its noise comes
-from the logged pose as much as from the pixels). No floor is taken below
+that floor. The pixel residual's floor is likewise estimated on the residual itself (its
+noise comes from the logged pose as much as from the pixels). No floor is taken below
 :data:`RESOLUTION` (0.005 m/s^2, 0.005 rad/s^2, 0.1 px).
 
 **Held-out floor and the error beyond noise.** The same estimator, run on the held-out rows
@@ -38,6 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.signal import savgol_coeffs, savgol_filter
+from scipy.stats import truncnorm
 
 from ..camera import project, world_to_camera
 from ..effects.image_motion import (marker_centre_px, measured_feature_accel,
@@ -58,7 +65,7 @@ UNSMOOTHED = ("pixel", "pixel_accel")
 
 __all__ = ["RESOLUTION", "UNSMOOTHED", "LogData", "prepare", "smoothing_window",
            "robust_noise_sigma", "smooth", "height_over_surface_m", "smoothed_rate_floor",
-           "heldout_floor", "channel_floor", "error_beyond_noise"]
+           "integrated_residual", "heldout_floor", "channel_floor", "error_beyond_noise"]
 
 
 @dataclass
@@ -106,15 +113,35 @@ def smooth(x: np.ndarray, window: int) -> np.ndarray:
     return savgol_filter(x, window, 2, axis=0, mode="interp")
 
 
+#: clipping of the second differences in :func:`robust_noise_sigma` [robust sd]
+NOISE_CLIP = 4.0
+#: variance of a standard normal truncated to +-NOISE_CLIP (the clipped estimator's bias)
+_CLIP_VAR = float(truncnorm.var(-NOISE_CLIP, NOISE_CLIP))
+
+
 def robust_noise_sigma(x: np.ndarray) -> np.ndarray:
-    """White-noise standard deviation of each column of ``x`` from its second differences."""
+    """White-noise standard deviation of each column of ``x`` from its second differences.
+
+    For a smooth signal plus white noise of sd ``sigma``, the second difference is dominated
+    by the noise, whose variance it multiplies by 6. A first, robust scale ``s0 = MAD /
+    0.6745`` of the second differences sets a clip at ``NOISE_CLIP s0`` (glitches and impacts
+    beyond it are left out); the root mean square of those within, corrected for the clip
+    (the variance of a normal truncated there), divided by ``sqrt(6)``, is ``sigma``. On
+    Gaussian noise this is unbiased and ~1.4x more efficient than the MAD alone (sd of the
+    estimate 5.3 % against 7.5 % from 300 samples).
+    """
     x = np.asarray(x, dtype=float)
     d2 = np.diff(x, n=2, axis=0)
     d2 = d2[np.all(np.isfinite(d2), axis=1)] if d2.ndim > 1 else d2[np.isfinite(d2)]
     if len(d2) == 0:
         return np.full(x.shape[1:], np.nan)
     med = np.median(d2, axis=0)
-    return np.median(np.abs(d2 - med), axis=0) / (0.6745 * np.sqrt(6.0))
+    dev = d2 - med
+    s0 = np.median(np.abs(dev), axis=0) / 0.6745
+    inside = np.abs(dev) <= NOISE_CLIP * s0
+    n_in = np.maximum(inside.sum(axis=0), 1)
+    s = np.sqrt(np.sum(np.where(inside, dev, 0.0) ** 2, axis=0) / n_in / _CLIP_VAR)
+    return np.where(s0 > 0, s, 0.0) / np.sqrt(6.0)
 
 
 def smoothed_rate_floor(x: np.ndarray, dt_s: float, window: int) -> np.ndarray:
@@ -124,6 +151,26 @@ def smoothed_rate_floor(x: np.ndarray, dt_s: float, window: int) -> np.ndarray:
     h = savgol_coeffs(window, 2)
     gain = np.sqrt(np.sum(np.diff(np.concatenate([[0.0], h, [0.0]])) ** 2)) / dt_s
     return robust_noise_sigma(x) * gain
+
+
+def integrated_residual(meas_rate: np.ndarray, pred_rate: np.ndarray, dt_s: np.ndarray
+                        ) -> np.ndarray:
+    """The one-step residual integrated back to the measured quantity's units, (N + 1, k).
+
+    With ``meas_rate_k = (x_{k+1} - x_k) / dt_k`` (``x`` = ``v`` [m/s] or ``w`` [rad/s]) and a
+    model's prediction ``pred_rate_k`` of it, ``y_k = sum_{j<k} (meas_rate_j - pred_rate_j)
+    dt_j = x_k - x_0 - sum_{j<k} pred_rate_j dt_j``: the measurement minus what the model
+    predicts of its change. The measurement noise of ``x`` enters ``y`` unchanged (white
+    noise of the same standard deviation), while everything the model predicts -- the motion
+    the controller makes in reaction to noisy estimates included -- is taken out, so that
+    :func:`robust_noise_sigma` of ``y`` is the noise of ``x`` and not the noise plus the
+    vehicle's fast, commanded motion (what the second differences of ``x`` itself would
+    count). What the model does not predict stays in ``y``; it is slow unless the missing
+    effect itself is fast, and second differences remove what is slow.
+    """
+    r = np.nan_to_num(np.asarray(meas_rate, dtype=float) - np.asarray(pred_rate, dtype=float))
+    inc = r * np.asarray(dt_s, dtype=float).reshape(-1, 1)
+    return np.vstack([np.zeros((1, inc.shape[1])), np.cumsum(inc, axis=0)])
 
 
 def _corner_floor(corners: np.ndarray, window: int, dt_s: float) -> np.ndarray:
@@ -152,16 +199,28 @@ def _channel_floors(src: dict[str, np.ndarray], dt_s: float, window: int
             for c, f in out.items()}
 
 
-def heldout_floor(ld: LogData, split: int) -> dict[str, np.ndarray]:
+def heldout_floor(ld: LogData, split: int, models=()) -> dict[str, np.ndarray]:
     """Noise floor of each residual component on the held-out intervals ``split:`` only (the
     estimator of :func:`prepare` on those rows: same units, same filter, same resolution
-    limits). A log prepared without noise series falls back to the whole-log floor."""
+    limits). A log prepared without noise series falls back to the whole-log floor.
+
+    ``models``: further models (the base model with effects added) whose residuals the
+    translational and rotational floors are also estimated on (:func:`integrated_residual`);
+    per component the smallest estimate is kept: a model that predicts more of the fast
+    motion leaves less of it to be mistaken for noise, and none can predict white noise.
+    """
     if not ld.noise_src:
         return dict(ld.floor)
     dt_s = float(np.median(ld.sig.dt))
     # v, w per log row (rows split.. give the intervals split..); image series per interval
     src = {c: x[split:] for c, x in ld.noise_src.items()}
     fl = _channel_floors(src, dt_s, ld.window)
+    for m in models:
+        pred = m.predict(ld.sig)
+        alt = {c: integrated_residual(ld.meas[c], pred[c], ld.sig.dt)[split:]
+               for c in ("accel_world", "alpha_body") if c in fl and c in pred}
+        for c, f in _channel_floors(alt, dt_s, ld.window).items():
+            fl[c] = np.minimum(fl[c], f)
     return {c: fl.get(c, ld.floor[c]) for c in ld.floor}
 
 
@@ -226,8 +285,12 @@ def height_over_surface_m(log: FlightLog) -> np.ndarray:
     return np.where(ok, h, fallback)
 
 
-def prepare(log: FlightLog, smooth_s: float = 0.4) -> LogData:
+def prepare(log: FlightLog, smooth_s: float = 0.4, model=None) -> LogData:
     """Interval signals, measured accelerations and noise floors of ``log``.
+
+    ``model`` (default: :class:`~pinnvs.diagnose.models.NominalModel`) is the model whose
+    one-step residual the translational and rotational noise floors are estimated on
+    (:func:`integrated_residual`).
 
     Raises:
         LogError: when the log is too short for the smoothing window, or its time steps
@@ -268,11 +331,7 @@ def prepare(log: FlightLog, smooth_s: float = 0.4) -> LogData:
         yaw_moment_coeff_m=float(meta.get("yaw_moment_coeff", TABLE_I.yaw_moment_coeff_m)))
     meas = {"accel_world": np.diff(v, axis=0) / dt[:, None],
             "alpha_body": np.diff(w, axis=0) / dt[:, None]}
-    sigma = {"accel_world": robust_noise_sigma(v), "alpha_body": robust_noise_sigma(w)}
-    # exact noise gain of difference / dt followed by Savitzky-Golay smoothing
-    floor = {"accel_world": smoothed_rate_floor(v, dt_med, window),
-             "alpha_body": smoothed_rate_floor(w, dt_med, window)}
-    noise_src = {"accel_world": v, "alpha_body": w}
+    sigma, floor, noise_src = {}, {}, {}
     # image channel: the marker centre against the nominal projection of the target
     if log.has_image and log.has_target:
         corners = log.pixels                                       # (N+1, 4, 2) [px]
@@ -321,8 +380,20 @@ def prepare(log: FlightLog, smooth_s: float = 0.4) -> LogData:
             sigma["pixel_accel"] = np.tile(
                 [np.nanmedian(robust_noise_sigma(c_ok[:, :, j])) for j in (0, 1)], 4)
             noise_src["pixel_accel"] = np.where(ok_raw[:, None, None], corners[:-1], np.nan)
+    # the noise of v and w, seen through the residual of the model (integrated_residual)
+    if model is None:
+        from .models import NominalModel
+        model = NominalModel()
+    pred = model.predict(sig)
+    for c in ("accel_world", "alpha_body"):
+        noise_src[c] = integrated_residual(meas[c], pred[c], dt)
+        sigma[c] = robust_noise_sigma(noise_src[c])
+        # exact noise gain of difference / dt followed by Savitzky-Golay smoothing
+        floor[c] = smoothed_rate_floor(noise_src[c], dt_med, window)
     floor = {c: np.maximum(np.nan_to_num(f, nan=RESOLUTION[c]), RESOLUTION[c])
-             for c, f in floor.items()}
+             for c in CHANNELS if (f := floor.get(c)) is not None}
+    sigma = {c: sigma[c] for c in CHANNELS if c in sigma}
+    noise_src = {c: noise_src[c] for c in CHANNELS if c in noise_src}
     return LogData(sig=sig, meas=meas, window=window, floor=floor, sigma_meas=sigma,
                    noise_src=noise_src)
 

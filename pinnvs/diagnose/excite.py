@@ -32,7 +32,8 @@ from ..control.base import Command, Observation
 from ..control.pid import ImagePID
 
 __all__ = ["StepHoldController", "SpeedSweepController", "altitude_steps",
-           "MOTOR_LAG_FLIGHT", "GROUND_EFFECT_FLIGHT", "DRAG_FLIGHT", "excitation_flight"]
+           "MOTOR_LAG_FLIGHT", "GROUND_EFFECT_FLIGHT", "DRAG_FLIGHT",
+           "CAMERA_FLIGHT", "excitation_flight"]
 
 
 def altitude_steps(duration_s: float, levels_m: Sequence[float], step_s: float,
@@ -131,6 +132,9 @@ class SpeedSweepController(ImagePID):
         self._last_seen = obs.t         # always "in sight": never the PID's search climb
 
 
+#: hover above the centre of a 1.2 m lemniscate that the ground vehicle drives at 0.8 m/s:
+#: the marker sweeps the image to ~75 px (along v) from its centre instead of staying near it.
+CAMERA_FLIGHT = {"radius_m": 1.2, "speed_mps": 0.8, "altitude_m": 4.0}
 #: altitude steps of +-0.5..1 m every 1.5 s at 2.5-4 m: thrust steps for the motor lag.
 MOTOR_LAG_FLIGHT = {"levels_m": (2.5, 3.0, 3.5, 4.0), "step_s": 1.5}
 #: a low hover stepping between 0.25 and 0.6 m every 2 s: the ground effect, in both parts.
@@ -146,15 +150,25 @@ def excitation_flight(kind: str, duration_s: float, seed: int = 0) -> dict:
       longer than ``duration_s``, for a settling start), its start altitude, and a start
       3 m beside the ground vehicle's path (which the vehicle then never crosses);
     * ``"drag"``: a :class:`SpeedSweepController` (:data:`DRAG_FLIGHT`), started 3 m beside
-      the ground vehicle's path (the marker is not needed).
+      the ground vehicle's path (the marker is not needed);
+    * ``"camera"``: a :class:`StepHoldController` with one level, holding its start above the
+      centre of the ground vehicle's lemniscate (:data:`CAMERA_FLIGHT`), so that the marker
+      moves across the image: a tracking flight keeps it near the centre, where a focal-length
+      error (``~ (s - 1) u``) and a mount tilt's off-centre terms are smallest.
     """
+    if kind == "camera":
+        c = CAMERA_FLIGHT
+        return {"controller": StepHoldController(np.array([[0.0, c["altitude_m"]]])),
+                "trajectory": "lemniscate", "radius_m": c["radius_m"],
+                "speed_mps": c["speed_mps"], "altitude_m": c["altitude_m"],
+                "start_offset_m": (-c["radius_m"], 0.0)}
     if kind == "drag":
         return {"controller": SpeedSweepController(**DRAG_FLIGHT),
                 "altitude_m": DRAG_FLIGHT["altitude_m"], "start_offset_m": (3.0, 0.0)}
     spec = {"motor_lag": MOTOR_LAG_FLIGHT, "ground_effect": GROUND_EFFECT_FLIGHT}.get(kind)
     if spec is None:
         raise KeyError(f"no excitation flight for '{kind}'; have: motor_lag, ground_effect, "
-                       f"drag")
+                       f"drag, camera")
     sched = altitude_steps(duration_s + 5.0, spec["levels_m"], spec["step_s"], seed)
     return {"controller": StepHoldController(sched), "altitude_m": float(sched[0, 1]),
             "start_offset_m": (3.0, 0.0)}

@@ -131,6 +131,8 @@ class Diagnosis:
     #: the held-out errors beyond that floor: sqrt(max(rms^2 - floor^2, 0))
     error_beyond_noise_before: dict[str, float] = field(default_factory=dict)
     error_beyond_noise_after: dict[str, float] = field(default_factory=dict)
+    #: the Savitzky-Golay window [s] the log was prepared with
+    smooth_s: float = 0.4
 
     @property
     def significant(self) -> list[Finding]:
@@ -157,6 +159,19 @@ class Diagnosis:
                 "error_beyond_noise_after": dict(self.error_beyond_noise_after),
                 "heldout_floor": dict(self.heldout_floor),
                 "noise_floor": self.noise_floor, "n_fit": self.n_fit, "n_test": self.n_test}
+
+    def errors_on(self, log: FlightLog) -> tuple[dict[str, float], dict[str, float]]:
+        """Held-out RMS one-step errors ``(before, after)`` of this diagnosis's two models on
+        another log of the same flight (same rows, same smoothing): e.g. the simulator's
+        exact states (:attr:`pinnvs.diagnose.hidden.HiddenFlight.truth`), to see how much of
+        the model's error the effects removed, without the log's measurement noise."""
+        if len(log.data) != len(self.data) + 1:
+            raise ValueError(f"the log has {len(log.data)} rows; this diagnosis was made on "
+                             f"{len(self.data) + 1}")
+        ld = prepare(log, smooth_s=self.smooth_s, model=self.model_before)
+        rows = self.test_rows
+        return (_error(residuals(ld, self.model_before), rows),
+                _error(residuals(ld, self.model_after), rows))
 
     def table(self) -> str:
         """The ranked table, as text."""
@@ -218,6 +233,9 @@ class _Design:
 
 #: candidate values of a profile parameter on its range (log-spaced), before refinement
 PROFILE_GRID = 40
+#: an effect is selected only if it acts in, and lowers the cross-validated error of, at
+#: least this many of the 5 cross-validation blocks
+MIN_BLOCKS = 3
 
 
 def design(ld: LogData, base: Model, names: Sequence[str]) -> _Design:
@@ -320,8 +338,14 @@ def _sse(D: _Design, names, fit_rows, eval_rows) -> float:
     return float(np.sum(r ** 2))
 
 
+def _block_sse(D: _Design, names, train: np.ndarray, blocks: list[np.ndarray]
+               ) -> np.ndarray:
+    """Cross-validated SSE of each block (fit on the other blocks)."""
+    return np.array([_sse(D, names, train & ~b, train & b) for b in blocks])
+
+
 def _cv_sse(D: _Design, names, train: np.ndarray, blocks: list[np.ndarray]) -> float:
-    return sum(_sse(D, names, train & ~b, train & b) for b in blocks)
+    return float(np.sum(_block_sse(D, names, train, blocks)))
 
 
 def _parabolic_min(x: np.ndarray, f: np.ndarray) -> float:
@@ -462,8 +486,8 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
 
     See the module docstring for the method and the thresholds.
     """
-    ld = log if isinstance(log, LogData) else prepare(log, smooth_s=smooth_s)
     base = base or NominalModel()
+    ld = log if isinstance(log, LogData) else prepare(log, smooth_s=smooth_s, model=base)
     names_all = list(library or DEFAULT_LIBRARY)
     for n in names_all:
         if n not in REGISTRY:
@@ -507,10 +531,12 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
     gains: dict[str, float] = {}
     rivals: dict[str, list[tuple[str, float]]] = {}
     cur = _cv_sse(D, [], train, blocks)
+    cur_blocks = _block_sse(D, [], train, blocks)
+    unvalidated: dict[str, tuple[str, str]] = {}   # effect -> (status, message)
     while True:
         cand = {}
         for nm in names:
-            if nm in selected or not _physical(D, selected, nm, train):
+            if nm in selected or nm in unvalidated or not _physical(D, selected, nm, train):
                 continue
             if nm in D.grid:        # a profile parameter: 1-D search, then its gain
                 cand[nm] = cur - _profile(D, nm, selected + [nm], train, blocks)
@@ -523,6 +549,25 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
         n_touch = max(int((train & D.touched[best]).sum()), 1)
         if g / max(cur, 1e-300) < min_share or g / n_touch < min_floor:
             break
+        # validated across the flight: the effect must act in, and lower the error of, at
+        # least MIN_BLOCKS of the cross-validation blocks (a gain from one pass of the marker
+        # through the image, or from one glitch, is not an effect of the vehicle)
+        if best in D.grid:
+            _profile(D, best, selected + [best], train, blocks)
+        acts = np.array([bool(np.any(train & b & D.touched[best])) for b in blocks])
+        better = (cur_blocks - _block_sse(D, selected + [best], train, blocks)) > 0
+        if acts.sum() < MIN_BLOCKS:
+            unvalidated[best] = ("cannot tell", (
+                f"the data cannot tell: it acts in only {int(acts.sum())} of the "
+                f"{len(blocks)} parts of the fit (cross-validation needs {MIN_BLOCKS}); a "
+                f"flight that would excite it: {REGISTRY[best].excited_by}, throughout"))
+            continue
+        if np.sum(better & acts) < MIN_BLOCKS:
+            unvalidated[best] = ("not significant", (
+                f"lowers the error in only {int(np.sum(better & acts))} of the "
+                f"{int(acts.sum())} parts of the fit it acts in (needs {MIN_BLOCKS}): not "
+                f"an effect that holds across the flight"))
+            continue
         # a rival explaining nearly as much competes for the same residual, unless the chosen
         # effect still explains a significant part beyond the rival (its physics tells it apart)
         rv = []
@@ -538,6 +583,7 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
         cur -= g
         if best in D.grid:      # keep the value found beside what is selected
             _profile(D, best, selected, train, blocks)
+        cur_blocks = _block_sse(D, selected, train, blocks)
     # profile parameters searched once more beside everything selected
     for nm in selected:
         if nm in D.grid:
@@ -633,7 +679,7 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
     t_rows = (np.arange(n) >= split) & keep_t
     err_before = _error(residuals(ld, base), t_rows)
     err_after = _error(residuals(ld, after), t_rows)
-    fl_comp = heldout_floor(ld, split)
+    fl_comp = heldout_floor(ld, split, models=(base, after))
     fl_held = {k: channel_floor(fl_comp[_ERROR_CHANNEL[k]], _ERROR_CHANNEL[k])
                for k in err_before if _ERROR_CHANNEL[k] in fl_comp}
     beyond_before = {k: error_beyond_noise(err_before[k], fl_held[k]) for k in fl_held}
@@ -677,7 +723,9 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
         if nm in selected:
             continue
         cls = REGISTRY[nm]
-        if excitation[nm] < thr:
+        if nm in unvalidated:
+            status, msg = unvalidated[nm]
+        elif excitation[nm] < thr:
             status = "cannot tell"
             msg = (f"the data cannot tell: a typical {nm} "
                    f"({', '.join(f'{k}={v:g}' for k, v in cls.typical.items())}) would change "
@@ -699,7 +747,7 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
                      n_fit=int(np.sum(np.arange(n) < split - gap)), n_test=int(t_rows.sum()),
                      data=ld, split_index=split, test_rows=t_rows, heldout_floor=fl_held,
                      error_beyond_noise_before=beyond_before,
-                     error_beyond_noise_after=beyond_after)
+                     error_beyond_noise_after=beyond_after, smooth_s=smooth_s)
 
 
 def _default_ok(cls) -> bool:

@@ -4,8 +4,8 @@ The tests and chapter 10 share this generator. :func:`draw_effect` draws a magni
 effect's range in :data:`HIDDEN_RANGES`; :func:`hidden_flight` draws the effect itself from a
 pool (by default the whole excitable catalog, :data:`HIDDEN_RANGES`), and with ``excite=True``
 flies the flight that excites it (:data:`EXCITING_FLIGHT`: the speed sweep for the drags,
-altitude steps for the motor lag, a low hover for the ground effect, the lemniscate for the
-rest). It flies our MuJoCo simulator (:func:`pinnvs.sim.runner.fly`, projected camera) with
+altitude steps for the motor lag, a low hover for the ground effect, a hover above the
+ground vehicle's path for the camera effects, the lemniscate for the rest). It flies our MuJoCo simulator (:func:`pinnvs.sim.runner.fly`, projected camera) with
 ``record_effects=False``, so that the sidecar does not name the answer.
 
 The noise of a real log is *in the loop*, not added afterwards: the controller flies on a
@@ -14,13 +14,17 @@ noisy state estimate (:class:`pinnvs.sim.plant.EstimatorNoise`, by default
 (:class:`pinnvs.effects.catalog.PixelNoise`), so the noise reaches the commands as it does
 on a real vehicle (an errors-in-variables problem for the diagnosis, not a cosmetic one).
 
-The target columns (``tx ty tz tvx tvy``) come from the simulator's exact AGV state; a real
-AGV reports its odometry, with errors. Until the runner models that natively,
-:func:`add_target_odometry_noise` adds seeded white errors of :data:`HIDDEN_NOISE`
-``target_p_m`` / ``target_v_mps`` (2 cm, 2 cm/s: a wheel-odometry-plus-IMU AGV over a
-20 s flight; our assumption) to the logged target columns, after the flight. The
-controller does not read those columns (it tracks the marker), so adding them after the
-flight is faithful to what a real log would hold.
+The target columns (``tx ty tz tvx tvy``) are what the AGV reports, its odometry with
+errors: the runner's :class:`~pinnvs.sim.plant.TargetOdometryNoise` of :data:`HIDDEN_NOISE`
+``target_p_m`` / ``target_v_mps`` (2 cm, 2 cm/s white: a wheel-odometry-plus-IMU AGV over a
+20 s flight; our assumption).
+
+Every hidden flight also keeps its **truth** (:attr:`HiddenFlight.truth`: the same log with
+the simulator's exact states and target, ``fly(truth=True)``), which the diagnosis never
+sees. The tests judge with it whether a model's error fell: the noise of a log is in its
+error before and after alike, and on the held-out 6 s the realised noise power scatters by
+~25 % about its expectation (the smoothed residual is correlated over its 0.4 s window), so
+an effect near the noise floor cannot show its fall in the noisy error alone.
 """
 from __future__ import annotations
 
@@ -36,7 +40,8 @@ from ..effects.catalog import (CameraFocal, CameraTilt, GroundEffect, LinearDrag
 from ..logs import FlightLog
 
 __all__ = ["HIDDEN_RANGES", "HIDDEN_NOISE", "EXACT", "EXCITING_FLIGHT", "draw_effect",
-           "estimator_noise", "add_target_odometry_noise", "exciting_flight", "HiddenFlight",
+           "estimator_noise", "target_noise", "exciting_flight", "HiddenFlight", "ErrorFall",
+           "error_fall",
            "hidden_flight"]
 
 
@@ -71,13 +76,14 @@ HIDDEN_RANGES: dict[str, Callable[[np.random.Generator], Effect]] = {
 #: kind) that tells it apart; an effect not listed is excited by the default lemniscate.
 EXCITING_FLIGHT: dict[str, str] = {"linear_drag": "drag", "quadratic_drag": "drag",
                                    "thrust_scale": "motor_lag", "vertical_force": "motor_lag",
-                                   "motor_lag": "motor_lag", "ground_effect": "ground_effect"}
+                                   "motor_lag": "motor_lag", "ground_effect": "ground_effect",
+                                   "camera_focal": "camera", "camera_tilt": "camera"}
 
 #: noise of a hidden flight, standard deviations, white: the state estimate's (in the loop,
 #: :meth:`pinnvs.sim.plant.EstimatorNoise.typical`: 2 cm, 2 cm/s, 0.005 rad, 0.005 rad/s,
 #: 2 cm range), the corner detector's (``px``, in the loop through
 #: :class:`~pinnvs.effects.catalog.PixelNoise`) and the AGV odometry's (after the flight,
-#: :func:`add_target_odometry_noise`).
+#: :func:`target_noise`).
 HIDDEN_NOISE = {"p_m": 0.02, "v_mps": 0.02, "att_rad": 0.005, "w_radps": 0.005,
                 "range_m": 0.02, "px": 0.3, "target_p_m": 0.02, "target_v_mps": 0.02}
 
@@ -114,19 +120,13 @@ def estimator_noise(noise: dict | None = None):
                           sigma_range_m=nz["range_m"])
 
 
-def add_target_odometry_noise(log: FlightLog, rng: np.random.Generator,
-                              sigma_p_m: float, sigma_v_mps: float) -> FlightLog:
-    """A copy of ``log`` whose target columns carry AGV-odometry errors: white
-    ``N(0, sigma_p_m^2)`` on ``tx ty tz`` [m] and ``N(0, sigma_v_mps^2)`` on ``tvx tvy`` [m/s]."""
-    df = log.data.copy()
-    n = len(df)
-    if sigma_p_m > 0:
-        df.loc[:, ["tx", "ty", "tz"]] = df[["tx", "ty", "tz"]].to_numpy() \
-            + rng.normal(0.0, sigma_p_m, (n, 3))
-    if sigma_v_mps > 0:
-        df.loc[:, ["tvx", "tvy"]] = df[["tvx", "tvy"]].to_numpy() \
-            + rng.normal(0.0, sigma_v_mps, (n, 2))
-    return FlightLog(df, dict(log.meta))
+def target_noise(noise: dict | None = None):
+    """The AGV odometry's :class:`~pinnvs.sim.plant.TargetOdometryNoise` of ``noise`` (keys
+    of :data:`HIDDEN_NOISE`; defaults there): white, ``target_p_m`` [m], ``target_v_mps``
+    [m/s]."""
+    from ..sim.plant import TargetOdometryNoise
+    nz = _noise(noise)
+    return TargetOdometryNoise(sigma_p_m=nz["target_p_m"], sigma_v_mps=nz["target_v_mps"])
 
 
 def exciting_flight(name: str, duration_s: float, seed: int) -> dict:
@@ -144,6 +144,8 @@ class HiddenFlight:
     log: FlightLog
     effects: list[Effect]
     flight: dict = field(default_factory=dict)
+    #: the same flight with the simulator's exact states and target (never for the model)
+    truth: FlightLog | None = None
 
     @property
     def names(self) -> list[str]:
@@ -189,12 +191,64 @@ def hidden_flight(seed: int, names: Sequence[str] | None = None, n_effects: int 
         flown.append(PixelNoise(sigma_px=nz["px"]))   # the corner detector, in the loop
     log = fly(duration_s=duration_s + settle_s, effects=flown, seed=seed,
               record_effects=False, camera="projected", estimator_noise=estimator_noise(nz),
-              **flight)
+              target_noise=target_noise(nz), truth=True, **flight)
+    truth = log.truth
     if settle_s > 0:
-        df = log.data
-        df = df[df["t"] >= df["t"].iloc[0] + settle_s].reset_index(drop=True)
-        log = FlightLog(df, dict(log.meta))
-    log = add_target_odometry_noise(log, rng, nz["target_p_m"], nz["target_v_mps"])
+        def trim(lg):
+            df = lg.data
+            df = df[df["t"] >= df["t"].iloc[0] + settle_s].reset_index(drop=True)
+            return FlightLog(df, dict(lg.meta))
+        log, truth = trim(log), trim(truth)
     return HiddenFlight(log=log, effects=effects,
                         flight={"duration_s": duration_s, "settle_s": settle_s,
-                                "noise": nz, **flight})
+                                "noise": nz, **flight}, truth=truth)
+
+
+@dataclass
+class ErrorFall:
+    """How the held-out RMS one-step error of one channel changed when the effects were added
+    (:func:`error_fall`), in the channel's unit: as the log shows it (``raw``), beyond the
+    log's noise floor (``beyond``), and against the simulator's exact states (``true``)."""
+
+    channel: str
+    raw_before: float
+    raw_after: float
+    floor: float
+    beyond_before: float
+    beyond_after: float
+    true_before: float
+    true_after: float
+
+    @property
+    def true_fall(self) -> float:
+        """Share of the error against the truth that adding the effects removed."""
+        return 1.0 - self.true_after / self.true_before if self.true_before > 0 else 0.0
+
+    @property
+    def beyond_fall(self) -> float:
+        return 1.0 - self.beyond_after / self.beyond_before if self.beyond_before > 0 else 0.0
+
+    @property
+    def halved(self) -> bool:
+        """Issue 5's criterion, "the held-out error falls by >= 50 %": the error against the
+        truth at least halves, the log's raw error falls, and -- where the effect stands
+        above the noise floor (``beyond_before >= floor``), so that the log alone can show it
+        -- the error beyond noise at least halves too."""
+        return (self.true_after <= 0.5 * self.true_before and self.raw_after < self.raw_before
+                and (self.beyond_before < self.floor
+                     or self.beyond_after <= 0.5 * self.beyond_before))
+
+    def __str__(self) -> str:
+        return (f"{self.channel}: raw {self.raw_before:.4g} -> {self.raw_after:.4g}, floor "
+                f"{self.floor:.4g}, beyond noise {self.beyond_before:.4g} -> "
+                f"{self.beyond_after:.4g} ({100 * self.beyond_fall:.0f} %), against the truth "
+                f"{self.true_before:.4g} -> {self.true_after:.4g} ({100 * self.true_fall:.0f} %)")
+
+
+def error_fall(d, hf: HiddenFlight, channel: str) -> ErrorFall:
+    """The held-out error of ``channel`` (``translational``, ``rotational``, ``pixel``)
+    before and after diagnosis ``d`` added its effects, on the log and on ``hf.truth``."""
+    tb, ta = d.errors_on(hf.truth)
+    return ErrorFall(channel, d.error_before[channel], d.error_after[channel],
+                     d.heldout_floor[channel], d.error_beyond_noise_before[channel],
+                     d.error_beyond_noise_after[channel], tb[channel], ta[channel])

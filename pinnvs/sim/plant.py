@@ -26,12 +26,15 @@ the closed-loop lemniscate differs by millimetres (chapter 4 and ``tests/test_si
 measure it).
 
 :meth:`Plant.measure` returns what a real vehicle's estimator and LiDAR give (state and range,
-optionally with estimator noise, :class:`EstimatorNoise`), :meth:`Plant.truth` the truth that
-effects see; a controller must only ever get the former.
+optionally with estimator noise, :class:`EstimatorNoise`, white or wandering), :meth:`Plant.truth`
+the truth that effects see; a controller must only ever get the former. The AGV's own odometry
+errors (:class:`TargetOdometryNoise`) are applied by :func:`pinnvs.sim.runner.fly` to the logged
+target columns, which no controller reads.
 """
 from __future__ import annotations
 
 import math
+import numbers
 import os
 from dataclasses import dataclass
 from typing import Sequence
@@ -49,7 +52,8 @@ from .mixer import allocation_matrix, mix  # noqa: E402
 from .scene import GEOMETRY, SceneGeometry, build_model, marker_corners_marker_m  # noqa: E402
 from .trajectories import Trajectory  # noqa: E402
 
-__all__ = ["Measurement", "EstimatorNoise", "Plant"]
+__all__ = ["Measurement", "EstimatorNoise", "TargetOdometryNoise", "gauss_markov_step",
+           "target_odometry_rng", "Plant"]
 
 #: MuJoCo camera axes in our camera frame: x_mj = x_c, y_mj = -y_c, z_mj = -z_c.
 _R_CAM_MJCAM = np.diag([1.0, -1.0, -1.0])
@@ -76,21 +80,70 @@ class Measurement:
     range_m: float
 
 
+def gauss_markov_step(e_prev: np.ndarray | None, n: np.ndarray, sigma, dt_s, tau_s: float
+                      ) -> np.ndarray:
+    """One step of a first-order Gauss-Markov process, discretised exactly.
+
+    ``e_{k+1} = phi e_k + sqrt(1 - phi^2) sigma n_k`` with ``phi = exp(-dt / tau)``: the
+    Ornstein-Uhlenbeck process ``de = -e / tau dt + sigma sqrt(2 / tau) dW`` sampled at
+    intervals ``dt``, whatever they are; its stationary standard deviation is ``sigma`` and its
+    autocorrelation at lag ``dt`` is ``phi``. ``e_prev = None`` starts it from the stationary
+    distribution (``e_0 = sigma n_0``). Not from the paper: our model of wandering sensor errors.
+
+    Args:
+        e_prev: the previous error (any shape), or ``None`` for the first sample.
+        n: standard normal draws, the shape of the error.
+        sigma: stationary standard deviation(s), broadcast against ``n`` (units of the error).
+        dt_s: time since the previous sample [s] (>= 0; a scalar or broadcast against ``n``).
+        tau_s: correlation time [s] (> 0).
+    Returns:
+        the new error, ``n``'s shape.
+    """
+    if e_prev is None:
+        return sigma * n
+    phi = np.exp(-np.asarray(dt_s, dtype=float) / tau_s)
+    return phi * e_prev + np.sqrt(1.0 - phi * phi) * sigma * n
+
+
+def _check_noise_fields(obj) -> None:
+    """Every field of a noise dataclass a finite real >= 0 (ValueError naming the field)."""
+    for k, v in obj.__dict__.items():
+        if not (isinstance(v, numbers.Real) and not isinstance(v, bool) and v >= 0.0
+                and math.isfinite(v)):
+            raise ValueError(f"{type(obj).__name__}.{k} must be a finite value >= 0, got {v!r}")
+
+
 @dataclass(frozen=True)
 class EstimatorNoise:
-    """Optional white Gaussian errors on what :meth:`Plant.measure` returns (default: off).
+    """Optional Gaussian errors on what :meth:`Plant.measure` returns (default: off).
 
-    Independent draws per measurement, from the plant's own generator (seeded: the same seed
-    gives the same noise). Magnitudes of :meth:`typical` are those of a PX4 EKF2 fusing an
-    optical-flow / RTK-class position source and a MEMS IMU on a 1.5 kg frame: they are
-    assumptions of ours, not from the paper (which does not describe its estimator).
+    Drawn from the plant's own generator (seeded: the same seed gives the same noise; a stream
+    of its own, so switching it on leaves the effects' draws as they were). Magnitudes of
+    :meth:`typical` are those of a PX4 EKF2 fusing an optical-flow / RTK-class position source
+    and a MEMS IMU on a 1.5 kg frame: they are assumptions of ours, not from the paper (which
+    does not describe its estimator).
+
+    ``correlation_s = 0`` (default): independent (white) draws per measurement. ``correlation_s
+    = tau > 0``: the position, velocity and attitude errors are first-order Gauss-Markov
+    processes (:func:`gauss_markov_step`) with correlation time ``tau`` and stationary standard
+    deviations ``sigma_p_m``, ``sigma_v_mps``, ``sigma_att_rad``, advanced at the plant time
+    between :meth:`Plant.measure` calls (the first call after a reset starts from the
+    stationary distribution). That is what an EKF's *output* error looks like: the filter
+    propagates its state by integrating the IMU and corrects it only at the aiding source's
+    rate, through a gain, so its error wanders slowly instead of jumping at every sample. Body
+    rates (``sigma_w_radps``) stay white either way: they are the (bias-corrected) gyro itself,
+    whose noise is white; the range stays white (the rangefinder's own reading). Our
+    simplifications: each axis and each of p, v, attitude is an independent process (a real
+    filter's position error is partly the integral of its velocity error), all with one ``tau``.
 
     Attributes:
         sigma_p_m: position [m] per axis.
         sigma_v_mps: velocity [m/s] per axis.
-        sigma_att_rad: attitude [rad], a random rotation about each body axis.
-        sigma_w_radps: body rate [rad/s] per axis (also on the 250 Hz inner loop's rates).
-        sigma_range_m: range [m].
+        sigma_att_rad: attitude [rad], a rotation about each body axis.
+        sigma_w_radps: body rate [rad/s] per axis (also on the 250 Hz inner loop's rates), white.
+        sigma_range_m: range [m], white.
+        correlation_s: correlation time of the position, velocity and attitude errors [s];
+            0 = white.
     """
 
     sigma_p_m: float = 0.0
@@ -98,21 +151,95 @@ class EstimatorNoise:
     sigma_att_rad: float = 0.0
     sigma_w_radps: float = 0.0
     sigma_range_m: float = 0.0
+    correlation_s: float = 0.0
 
     def __post_init__(self) -> None:
-        for k, v in self.__dict__.items():
-            if not (v >= 0.0 and math.isfinite(v)):
-                raise ValueError(f"EstimatorNoise.{k} must be a finite value >= 0, got {v!r}")
+        _check_noise_fields(self)
 
     @classmethod
     def typical(cls) -> "EstimatorNoise":
-        """2 cm, 2 cm/s, 0.3 deg, 0.005 rad/s, 2 cm (LiDAR-Lite class range)."""
+        """2 cm, 2 cm/s, 0.3 deg, 0.005 rad/s, 2 cm (LiDAR-Lite class range), white."""
         return cls(sigma_p_m=0.02, sigma_v_mps=0.02, sigma_att_rad=0.005,
                    sigma_w_radps=0.005, sigma_range_m=0.02)
 
+    @classmethod
+    def ekf_like(cls) -> "EstimatorNoise":
+        """:meth:`typical`'s magnitudes with position, velocity and attitude errors wandering
+        with a correlation time of 0.5 s (our assumption: an EKF aided at 5-10 Hz with a
+        filter time constant of a few updates; not from the paper)."""
+        return cls(sigma_p_m=0.02, sigma_v_mps=0.02, sigma_att_rad=0.005,
+                   sigma_w_radps=0.005, sigma_range_m=0.02, correlation_s=0.5)
+
     @property
     def active(self) -> bool:
-        return any(v > 0.0 for v in self.__dict__.values())
+        """Whether any error is switched on (a correlation time alone adds none)."""
+        return (self.sigma_p_m > 0.0 or self.sigma_v_mps > 0.0 or self.sigma_att_rad > 0.0
+                or self.sigma_w_radps > 0.0 or self.sigma_range_m > 0.0)
+
+
+#: the AGV odometry's generator stream: ``np.random.default_rng([seed, this])`` ("AGVO")
+_TARGET_STREAM = 0x4147564F
+
+
+def target_odometry_rng(seed: int) -> np.random.Generator:
+    """The generator of the AGV odometry's errors for a flight seeded ``seed``: a stream of its
+    own (like the estimator's), so switching :class:`TargetOdometryNoise` on changes nothing
+    else in the flight."""
+    return np.random.default_rng([int(seed), _TARGET_STREAM])
+
+
+@dataclass(frozen=True)
+class TargetOdometryNoise:
+    """Optional Gaussian errors on the AGV's reported odometry (the log's ``tx ty tz tvx tvy``).
+
+    Models what the ground vehicle reports over its radio: its marker-centre position [m] and
+    velocity [m/s] from its own estimator, wheel odometry fused with an IMU (and whatever
+    absolute fix it has), which drifts slowly rather than jittering. Magnitudes and correlation
+    time are for the user to choose; the paper gives no numbers for its AGV's odometry (these
+    are assumptions of ours). Applied by :func:`pinnvs.sim.runner.fly` to the logged target
+    columns only: no controller reads them (the PID tracks the marker in the image), so
+    switching it on leaves every other column of the log bit-identical.
+
+    ``correlation_s = 0``: independent (white) errors per log row. ``correlation_s = tau > 0``:
+    each axis a first-order Gauss-Markov process (:func:`gauss_markov_step`) advanced at the
+    time between log rows, started from the stationary distribution; the stationary standard
+    deviation is ``sigma_p_m`` / ``sigma_v_mps`` either way.
+
+    Attributes:
+        sigma_p_m: marker-centre position [m] per axis (x, y, z; world ENU).
+        sigma_v_mps: velocity [m/s] per axis (x, y; world ENU).
+        correlation_s: correlation time [s]; 0 = white.
+    """
+
+    sigma_p_m: float = 0.0
+    sigma_v_mps: float = 0.0
+    correlation_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_noise_fields(self)
+
+    @property
+    def active(self) -> bool:
+        """Whether any error is switched on."""
+        return self.sigma_p_m > 0.0 or self.sigma_v_mps > 0.0
+
+    def errors(self, t_s, rng: np.random.Generator) -> np.ndarray:
+        """The errors at the log times ``t_s`` [s] (n,), increasing: (n, 5) array, columns
+        ``tx ty tz`` [m] and ``tvx tvy`` [m/s]. Row ``k`` uses the draws ``5k .. 5k + 4`` of
+        ``rng`` (a shorter log gets the first rows of a longer one's errors)."""
+        t = np.asarray(t_s, dtype=float).ravel()
+        if t.size > 1 and not np.all(np.diff(t) >= 0.0):
+            raise ValueError("TargetOdometryNoise.errors: log times t [s] must be increasing")
+        n = rng.standard_normal((t.size, 5))
+        sigma = np.array([self.sigma_p_m] * 3 + [self.sigma_v_mps] * 2)
+        if self.correlation_s <= 0.0 or t.size == 0:
+            return sigma * n
+        tau, dt = self.correlation_s, np.diff(t)
+        e = np.empty_like(n)
+        e[0] = gauss_markov_step(None, n[0], sigma, 0.0, tau)
+        for k in range(1, t.size):   # ~10 us a row (a 20 s log at 50 Hz: 1000 rows)
+            e[k] = gauss_markov_step(e[k - 1], n[k], sigma, dt[k - 1], tau)
+        return e
 
 
 def _overrides(effect: Effect, hook: str) -> bool:
@@ -209,6 +336,11 @@ class Plant:
         self.rng = np.random.default_rng(self.seed)
         # the estimator's noise has its own stream: switching it on leaves the effects' draws
         self._est_rng = np.random.default_rng([int(self.seed), 0x45535449])
+        # correlated estimator errors (EstimatorNoise.correlation_s > 0): position, velocity,
+        # attitude-rotation errors (3,) each and the plant time of the last measure(); None:
+        # the next measure() draws them from the stationary distribution
+        self._est_err: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._est_err_t = 0.0
         d.qpos[0:3] = p_world
         d.qpos[3:7] = [math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)]
         d.qvel[0:3] = v_world
@@ -456,10 +588,37 @@ class Plant:
             w = (np.asarray(w) + self._est_rng.normal(0.0, en.sigma_w_radps, 3)).tolist()
         return q, w
 
+    def _correlated_errors(self, en: EstimatorNoise, t: float, p: np.ndarray, v: np.ndarray,
+                           w: np.ndarray) -> np.ndarray | None:
+        """:meth:`measure`'s errors when ``en.correlation_s > 0``: position and velocity
+        Gauss-Markov errors added to ``p``, ``v`` and white rate noise to ``w`` (in place);
+        returns the attitude's Gauss-Markov rotation error (3,) [rad] (``None`` if
+        ``sigma_att_rad`` is 0). Advanced over the plant time since the last call; draws in
+        the white branch's order (p, v, w, attitude)."""
+        g, tau = self._est_rng, en.correlation_s
+        prev = self._est_err
+        if prev is None:
+            e_p0 = e_v0 = e_a0 = None
+            dt = 0.0
+        else:
+            (e_p0, e_v0, e_a0), dt = prev, max(0.0, t - self._est_err_t)
+        e_p = gauss_markov_step(e_p0, g.standard_normal(3), en.sigma_p_m, dt, tau)
+        e_v = gauss_markov_step(e_v0, g.standard_normal(3), en.sigma_v_mps, dt, tau)
+        w += g.normal(0.0, en.sigma_w_radps, 3)
+        if en.sigma_att_rad > 0.0:
+            e_a = gauss_markov_step(e_a0, g.standard_normal(3), en.sigma_att_rad, dt, tau)
+        else:
+            e_a = np.zeros(3)
+        self._est_err, self._est_err_t = (e_p, e_v, e_a), t
+        p += e_p
+        v += e_v
+        return e_a if en.sigma_att_rad > 0.0 else None
+
     def measure(self) -> Measurement:
         """State estimate and range: the rigid body's state (plus :attr:`estimator_noise`, off
-        by default); the range is MuJoCo's rangefinder, evaluated at the start of the last
-        physics step."""
+        by default: white, or wandering position / velocity / attitude errors with
+        ``correlation_s > 0``); the range is MuJoCo's rangefinder, evaluated at the start of
+        the last physics step."""
         if self._range_stale:
             raise RuntimeError("Plant.measure() after step_n(..., sense=False): the range "
                                "sensor was not evaluated; step with sense=True before measuring")
@@ -471,14 +630,19 @@ class Plant:
         en = self.estimator_noise
         if en is not self._noise_checked:   # EstimatorNoise is frozen: check it once
             self._noise_checked, self._noise_on = en, en.active
+            self._est_err = None            # (a new noise model starts its errors afresh)
         if self._noise_on:
             g = self._est_rng
-            p += g.normal(0.0, en.sigma_p_m, 3)
-            v += g.normal(0.0, en.sigma_v_mps, 3)
-            w += g.normal(0.0, en.sigma_w_radps, 3)
-            if en.sigma_att_rad > 0.0:   # q <- q (x) exp(delta / 2), delta a body rotation
+            if en.correlation_s > 0.0:
+                delta = self._correlated_errors(en, float(d.time), p, v, w)
+            else:   # white: the draws as they always were (same calls, same order)
+                p += g.normal(0.0, en.sigma_p_m, 3)
+                v += g.normal(0.0, en.sigma_v_mps, 3)
+                w += g.normal(0.0, en.sigma_w_radps, 3)
+                delta = (g.normal(0.0, en.sigma_att_rad, 3) if en.sigma_att_rad > 0.0
+                         else None)
+            if delta is not None:   # q <- q (x) exp(delta / 2), delta a body rotation
                 dq = np.empty(4)
-                delta = g.normal(0.0, en.sigma_att_rad, 3)
                 ang = float(np.linalg.norm(delta))
                 if ang > 0.0:
                     mujoco.mju_axisAngle2Quat(dq, delta / ang, ang)

@@ -18,8 +18,11 @@
 The log (:class:`pinnvs.logs.FlightLog`) has one row per ``1 / log_hz``: the measured state at
 ``t``, the command issued at ``t`` (thrust; moments = mean of the inner-loop moments over
 ``[t, t + dt)``), the image features the controller saw at ``t``, the range (``depth``) and the
-AGV's marker centre and velocity (``tx ty tz tvx tvy``). The sidecar holds the nominal vehicle
-and camera (what a user's model is told), never the effects' truth: by default it says only
+AGV's marker centre and velocity (``tx ty tz tvx tvy``: what the AGV reports, exact or with
+its odometry's errors, ``target_noise``, :class:`~pinnvs.sim.plant.TargetOdometryNoise`; no
+controller reads them: it is given an :class:`~pinnvs.control.base.Observation`, which has no
+target, and tracks the marker in the image). The sidecar holds the nominal vehicle and camera
+(what a user's model is told), never the effects' truth: by default it says only
 ``"effects": "hidden"``; ``record_effects=True`` lists them, as provenance for your own runs.
 """
 from __future__ import annotations
@@ -37,7 +40,7 @@ from ..effects.base import Effect
 from ..frames import R_BODY_CAM_NOMINAL
 from ..logs import IMAGE_COLUMNS, FlightLog
 from ..params import LOOP_RATES, TABLE_I, LoopRates, MultirotorParams
-from .plant import Plant
+from .plant import EstimatorNoise, Plant, TargetOdometryNoise, target_odometry_rng
 from .trajectories import Trajectory, make_trajectory
 from .vision import WEBCAM_FPS, make_camera
 
@@ -46,6 +49,10 @@ __all__ = ["fly", "resolve_effects", "make_controller", "LOG_COLUMNS"]
 LOG_COLUMNS = ("t", "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz",
                "thrust", "mx", "my", "mz") + IMAGE_COLUMNS + ("visible", "depth", "tx", "ty",
                                                               "tz", "tvx", "tvy")
+
+
+#: the log's target columns (the AGV's report): marker centre [m] and velocity [m/s]
+_TARGET_IDX = [LOG_COLUMNS.index(c) for c in ("tx", "ty", "tz", "tvx", "tvy")]
 
 
 def resolve_effects(effects, rng: np.random.Generator | None = None) -> list[Effect]:
@@ -108,7 +115,8 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
         physics_hz: float | None = None, rates: LoopRates = LOOP_RATES,
         camera_hz: float | None = None, start_offset_m=(0.0, 0.0),
         start_yaw_rad: float = 0.0, true_params: MultirotorParams | None = None,
-        keep_images: int = 0, estimator_noise=None) -> FlightLog:
+        keep_images: int = 0, estimator_noise: EstimatorNoise | None = None,
+        target_noise: TargetOdometryNoise | None = None, truth: bool = False) -> FlightLog:
     """Fly one closed-loop flight in the MuJoCo simulator and return its log.
 
     Args:
@@ -119,7 +127,8 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
         controller: ``"pid"`` (:class:`~pinnvs.control.pid.ImagePID`) or a Controller.
         camera: ``"projected"`` or ``"rendered"``.
         effects: Effect objects, ``"name:k=v"`` specs, or a preset name (``"gazebo"``).
-        seed: seeds the effects' randomness (same seed -> identical log).
+        seed: seeds the effects' randomness and the estimator's and AGV odometry's noise, each
+            its own stream (same seed -> identical log).
         params: the *nominal* vehicle: what the controller and the sidecar are told.
         task: ``"track"`` or ``"land"`` (the flight ends 0.5 s after touch-down).
         log_hz: log rate [Hz] (a divisor of the outer-loop rate).
@@ -132,15 +141,26 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
         camera_hz: camera frame rate [Hz] (at most the inner-loop rate; default: the outer rate
             for ``projected``, :data:`~pinnvs.sim.vision.WEBCAM_FPS` (30) for ``rendered``).
         estimator_noise: optional :class:`~pinnvs.sim.plant.EstimatorNoise` on the state
-            estimate (default: a perfect estimator).
+            estimate, in the loop (default: a perfect estimator).
+        target_noise: optional :class:`~pinnvs.sim.plant.TargetOdometryNoise`: errors of the
+            AGV's odometry on the logged ``tx ty tz tvx tvy`` (white per row or Gauss-Markov),
+            from the stream :func:`~pinnvs.sim.plant.target_odometry_rng` ``(seed)``; the
+            flight and every other column are unchanged (default: exact).
         start_offset_m: vehicle's horizontal start offset from the AGV (x, y) [m].
         start_yaw_rad: vehicle's start yaw [rad].
         true_params: the simulated vehicle if it differs from the nominal one (e.g. a mass
             mismatch); default ``params``.
         keep_images: keep the first this-many rendered frames in ``log.images`` (rendered).
+        truth: also keep, in ``log.truth``, the same log with the simulator's exact state
+            (``x .. wz``, ``depth``) and the exact target columns in place of the estimates
+            and the odometry; commands and image columns are those of the log. For judging a
+            model against what happened (tests, chapters): never hand it to a model.
     Returns:
         a validated :class:`~pinnvs.logs.FlightLog`.
     """
+    if target_noise is not None and not isinstance(target_noise, TargetOdometryNoise):
+        raise TypeError(f"target_noise must be a pinnvs.sim.plant.TargetOdometryNoise or None, "
+                        f"got {type(target_noise).__name__}")
     physics_hz = float(physics_hz or rates.physics_hz)
     outer_hz, inner_hz = float(rates.outer_hz), float(rates.inner_hz)
     ctrl = make_controller(controller, altitude_m, task)
@@ -175,6 +195,7 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
     n_outer = int(round(duration_s * outer_hz))
     dt_inner = 1.0 / inner_hz
     rows: list[list[float]] = []
+    truth_rows: list[list[float]] = []   # the exact state per log row (truth=True)
     images: list[np.ndarray] = []
     frame = None
     msum = [0.0, 0.0, 0.0]
@@ -224,6 +245,12 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
                 # the AGV as plant.agv_state() gives it (same time: meas.t), in floats
                 if has_agv:
                     tx, ty, tvx, tvy, _ = agv_path_state(meas.t)
+                if truth:
+                    qt = d.qpos[3:7] / math.sqrt(float(d.qpos[3:7].dot(d.qpos[3:7])))
+                    rt = float(d.sensordata[plant._range_adr])
+                    truth_rows.append([*d.qpos[0:3].tolist(), *d.qvel[0:3].tolist(),
+                                       *(qt if qt[0] >= 0 else -qt).tolist(),
+                                       *d.qvel[3:6].tolist(), rt if rt >= 0 else math.nan])
                 row = [meas.t, *meas.p_world.tolist(), *meas.v_world.tolist(),
                        *meas.q_wb.tolist(), *meas.w_body.tolist(), cmd.thrust_N, 0.0, 0.0, 0.0,
                        *frame.uv_px.ravel().tolist(), float(frame.visible), meas.range_m,
@@ -277,8 +304,18 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
         cam.close()
         plant.close()
 
-    df = pd.DataFrame(np.array(rows, dtype=float).reshape(-1, len(LOG_COLUMNS)),
-                      columns=list(LOG_COLUMNS))   # one array: faster than from lists
+    arr = np.array(rows, dtype=float).reshape(-1, len(LOG_COLUMNS))
+    arr_true = None
+    if truth:
+        arr_true = arr.copy()
+        st = np.array(truth_rows, dtype=float).reshape(-1, 14)[:len(arr)]
+        arr_true[:, 1:14] = st[:, :13]
+        arr_true[:, LOG_COLUMNS.index("depth")] = st[:, 13]
+    if target_noise is not None and target_noise.active:
+        # what the AGV reports over its radio: its odometry's errors on the target columns
+        # only (after the flight: nothing in the loop reads them, so the flight is the same)
+        arr[:, _TARGET_IDX] += target_noise.errors(arr[:, 0], target_odometry_rng(seed))
+    df = pd.DataFrame(arr, columns=list(LOG_COLUMNS))   # one array: faster than from lists
     df["visible"] = df["visible"].astype(np.int8)
     cp = params.camera
     meta = {
@@ -298,6 +335,10 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
         "effects": ([str(e) for e in fx] if record_effects else "hidden"),
     }
     log = FlightLog(df, meta)
+    if arr_true is not None:
+        dft = pd.DataFrame(arr_true, columns=list(LOG_COLUMNS))
+        dft["visible"] = dft["visible"].astype(np.int8)
+        log.truth = FlightLog(dft, dict(meta))  # type: ignore[attr-defined]
     if keep_images:
         log.images = images  # type: ignore[attr-defined]
     return log
