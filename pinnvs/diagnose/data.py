@@ -21,11 +21,16 @@ and ``w`` it runs on the model's residual integrated back to m/s and rad/s
 not on ``v`` and ``w`` themselves: on a vehicle flown on noisy estimates, the controller's
 commands jitter and the vehicle's true velocity and rate jitter with them, faster than any
 smoothing; second differences of ``w`` count that commanded motion as noise (by ~2x on our
-closed-loop logs), while the model predicts it from the logged commands. The estimate is
-carried through the exact linear filter (difference, divide by ``dt``, Savitzky-Golay) to
-give the noise floor of each residual component: "the model fails" means a residual beyond
-that floor. The pixel residual's floor is likewise estimated on the residual itself (its
-noise comes from the logged pose as much as from the pixels). No floor is taken below
+closed-loop logs), while the model predicts it from the logged commands. A state
+estimate's error need not be white either: an EKF's wanders between its corrections, a
+random walk over a few samples, which second differences at one lag hardly see; the
+variance of second differences at lags 1..8 tells the two apart (:func:`rate_noise`).
+White part and walk are carried through the exact linear filter (difference, divide by
+``dt``, Savitzky-Golay) to give the noise floor of each residual component: "the model
+fails" means a residual beyond that floor. The pixel residual's floor is likewise estimated on the residual itself (its
+noise comes from the logged pose as much as from the pixels), as white noise: a pose error
+correlated over ~0.5 s (an EKF's) is not identifiable from second differences of a level,
+and there this floor reads low (2.0 against ~3.4 px on our EKF-like logs). No floor is taken below
 :data:`RESOLUTION` (0.005 m/s^2, 0.005 rad/s^2, 0.1 px).
 
 **Held-out floor and the error beyond noise.** The same estimator, run on the held-out rows
@@ -43,6 +48,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import nnls
 from scipy.signal import savgol_coeffs, savgol_filter
 from scipy.stats import truncnorm
 
@@ -65,7 +71,7 @@ UNSMOOTHED = ("pixel", "pixel_accel")
 
 __all__ = ["RESOLUTION", "UNSMOOTHED", "LogData", "prepare", "smoothing_window",
            "robust_noise_sigma", "smooth", "height_over_surface_m", "smoothed_rate_floor",
-           "integrated_residual", "heldout_floor", "channel_floor", "error_beyond_noise"]
+           "rate_noise", "integrated_residual", "heldout_floor", "channel_floor", "error_beyond_noise"]
 
 
 @dataclass
@@ -119,6 +125,21 @@ NOISE_CLIP = 4.0
 _CLIP_VAR = float(truncnorm.var(-NOISE_CLIP, NOISE_CLIP))
 
 
+def _clipped_var(d: np.ndarray) -> np.ndarray:
+    """Variance of each column of ``d`` about its median: the mean square within
+    ``NOISE_CLIP`` robust sd (``MAD / 0.6745``), corrected for the clip (glitches beyond it
+    are left out; unbiased for Gaussian noise)."""
+    d = d[np.all(np.isfinite(d), axis=1)] if d.ndim > 1 else d[np.isfinite(d)]
+    if len(d) == 0:
+        return np.full(d.shape[1:], np.nan)
+    dev = d - np.median(d, axis=0)
+    s0 = np.median(np.abs(dev), axis=0) / 0.6745
+    inside = np.abs(dev) <= NOISE_CLIP * s0
+    n_in = np.maximum(inside.sum(axis=0), 1)
+    v = np.sum(np.where(inside, dev, 0.0) ** 2, axis=0) / n_in / _CLIP_VAR
+    return np.where(s0 > 0, v, 0.0)
+
+
 def robust_noise_sigma(x: np.ndarray) -> np.ndarray:
     """White-noise standard deviation of each column of ``x`` from its second differences.
 
@@ -131,26 +152,59 @@ def robust_noise_sigma(x: np.ndarray) -> np.ndarray:
     estimate 5.3 % against 7.5 % from 300 samples).
     """
     x = np.asarray(x, dtype=float)
-    d2 = np.diff(x, n=2, axis=0)
-    d2 = d2[np.all(np.isfinite(d2), axis=1)] if d2.ndim > 1 else d2[np.isfinite(d2)]
-    if len(d2) == 0:
-        return np.full(x.shape[1:], np.nan)
-    med = np.median(d2, axis=0)
-    dev = d2 - med
-    s0 = np.median(np.abs(dev), axis=0) / 0.6745
-    inside = np.abs(dev) <= NOISE_CLIP * s0
-    n_in = np.maximum(inside.sum(axis=0), 1)
-    s = np.sqrt(np.sum(np.where(inside, dev, 0.0) ** 2, axis=0) / n_in / _CLIP_VAR)
-    return np.where(s0 > 0, s, 0.0) / np.sqrt(6.0)
+    return np.sqrt(_clipped_var(np.diff(x, n=2, axis=0))) / np.sqrt(6.0)
+
+
+#: lags [samples] of the second differences that tell white noise from a random walk
+WALK_LAGS = np.arange(1, 9)
+#: above this ratio of the lag-8 to the lag-1 second-difference variance the noise is taken
+#: to have a random-walk part (white noise: 1; a random walk: 8)
+WALK_RATIO = 1.5
+
+
+def rate_noise(x: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """White and random-walk noise of each column of ``x`` (a velocity [m/s] or rate
+    [rad/s], or a model's :func:`integrated_residual` of one): ``(sigma_white, q_walk)``,
+    the white sd [unit of x] and the walk's variance per step [unit^2].
+
+    A state estimate's error need not be white: an EKF integrates the IMU between its
+    corrections, so its velocity error wanders (a Gauss-Markov process; over a few samples a
+    random walk, i.e. white noise on the *acceleration*), and second differences at one lag
+    see almost none of it. The variance of the second difference at lag ``L``,
+    ``x_{k+2L} - 2 x_{k+L} + x_k``, is ``6 sigma_white^2 + 2 L q_walk`` (+ ``(L dt)^4`` times
+    a smooth signal's squared third derivative); it is estimated (clipped, :func:`_clipped_var`)
+    at the lags :data:`WALK_LAGS` and, when the lag-8 variance exceeds the lag-1 one by
+    :data:`WALK_RATIO`, fitted by non-negative least squares (relative errors) with the three
+    terms; otherwise the noise is white and ``sigma_white`` is :func:`robust_noise_sigma`.
+    """
+    x = np.asarray(x, dtype=float)
+    x2 = x.reshape(len(x), -1)
+    V = np.array([_clipped_var(x2[2 * L:] - 2 * x2[L:-L] + x2[:-2 * L]) if len(x2) > 2 * L
+                  else np.full(x2.shape[1], np.nan) for L in WALK_LAGS])      # (lags, cols)
+    s_w = np.sqrt(V[0] / 6.0)
+    q = np.zeros(x2.shape[1])
+    L = WALK_LAGS.astype(float)
+    A = np.column_stack([np.full(len(L), 6.0), 2.0 * L, (L * dt_s) ** 4])
+    for j in range(x2.shape[1]):
+        v = V[:, j]
+        if not (np.all(np.isfinite(v)) and v[0] > 0 and v[-1] > WALK_RATIO * v[0]):
+            continue
+        sol, _ = nnls(A / v[:, None], np.ones(len(L)))
+        s_w[j], q[j] = np.sqrt(sol[0]), sol[1]
+    return s_w.reshape(x.shape[1:]), q.reshape(x.shape[1:])
 
 
 def smoothed_rate_floor(x: np.ndarray, dt_s: float, window: int) -> np.ndarray:
-    """Noise floor of ``smooth(diff(x) / dt_s, window)`` per column of ``x`` (white noise of
-    ``x`` estimated by :func:`robust_noise_sigma`, carried through the exact linear filter:
-    difference, divide by ``dt_s`` [s], Savitzky-Golay order 2)."""
+    """Noise floor of ``smooth(diff(x) / dt_s, window)`` per column of ``x``: its white and
+    random-walk noise (:func:`rate_noise`) carried through the exact linear filter
+    (difference, divide by ``dt_s`` [s], Savitzky-Golay order 2): white noise of ``x`` with
+    the gain of the filtered difference, the walk's white increments with that of the
+    Savitzky-Golay smoothing alone."""
     h = savgol_coeffs(window, 2)
-    gain = np.sqrt(np.sum(np.diff(np.concatenate([[0.0], h, [0.0]])) ** 2)) / dt_s
-    return robust_noise_sigma(x) * gain
+    g_white = np.sqrt(np.sum(np.diff(np.concatenate([[0.0], h, [0.0]])) ** 2)) / dt_s
+    g_walk = np.sqrt(np.sum(h ** 2)) / dt_s
+    s_w, q = rate_noise(x, dt_s)
+    return np.sqrt((g_white * s_w) ** 2 + g_walk ** 2 * q)
 
 
 def integrated_residual(meas_rate: np.ndarray, pred_rate: np.ndarray, dt_s: np.ndarray

@@ -26,6 +26,12 @@ log-spaced grid of :data:`PROFILE_GRID` values on the effect's range, refined by
 in ``log tau`` through the best grid point and its neighbours; the bootstrap repeats that
 search on every resample for the parameter's standard deviation.
 
+**Validated across the flight.** The chosen effect must also act in, and lower the
+cross-validated error of, at least :data:`MIN_BLOCKS` (3) of the 5 blocks: an effect whose
+gain comes from one or two parts of the flight (a few passes of the marker through the image,
+one glitch) is not selected -- ``cannot tell`` when it acts in fewer than 3 blocks (the flight
+does not show it throughout), ``not significant`` when it acts in them but helps in fewer.
+
 Bootstrap over time blocks (1 s moving blocks, 100 resamples) gives each coefficient's
 standard deviation; a selected effect must also have a coefficient >= 3 standard deviations
 from zero.
@@ -154,10 +160,11 @@ class Diagnosis:
                              "ambiguous_with": list(f.ambiguous_with),
                              "undetermined": list(f.undetermined),
                              "message": f.message} for f in self.findings],
-                "error_before": dict(self.error_before), "error_after": dict(self.error_after),
-                "error_beyond_noise_before": dict(self.error_beyond_noise_before),
-                "error_beyond_noise_after": dict(self.error_beyond_noise_after),
-                "heldout_floor": dict(self.heldout_floor),
+                "error_before": _json_floats(self.error_before),
+                "error_after": _json_floats(self.error_after),
+                "error_beyond_noise_before": _json_floats(self.error_beyond_noise_before),
+                "error_beyond_noise_after": _json_floats(self.error_beyond_noise_after),
+                "heldout_floor": _json_floats(self.heldout_floor),
                 "noise_floor": self.noise_floor, "n_fit": self.n_fit, "n_test": self.n_test}
 
     def errors_on(self, log: FlightLog) -> tuple[dict[str, float], dict[str, float]]:
@@ -193,6 +200,11 @@ class Diagnosis:
                          f"{self.error_after[ch]:9.4f} {self.heldout_floor.get(ch, np.nan):7.4f}"
                          f"   {bb:19.4f} {ba:7.4f}")
         return "\n".join(lines)
+
+
+def _json_floats(d: dict[str, float]) -> dict[str, float | None]:
+    """Floats for JSON: ``null`` where a channel has no value (no visible marker), not NaN."""
+    return {k: (float(v) if np.isfinite(v) else None) for k, v in d.items()}
 
 
 #: the error table's rows: channel key and its label with unit
@@ -681,6 +693,7 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
     err_after = _error(residuals(ld, after), t_rows)
     fl_comp = heldout_floor(ld, split, models=(base, after))
     fl_held = {k: channel_floor(fl_comp[_ERROR_CHANNEL[k]], _ERROR_CHANNEL[k])
+               if np.isfinite(err_before[k]) else float("nan")
                for k in err_before if _ERROR_CHANNEL[k] in fl_comp}
     beyond_before = {k: error_beyond_noise(err_before[k], fl_held[k]) for k in fl_held}
     beyond_after = {k: error_beyond_noise(err_after[k], fl_held[k]) for k in fl_held}

@@ -39,7 +39,7 @@ from ..effects.catalog import (CameraFocal, CameraTilt, GroundEffect, LinearDrag
                                VerticalForce, Wind)
 from ..logs import FlightLog
 
-__all__ = ["HIDDEN_RANGES", "HIDDEN_NOISE", "EXACT", "EXCITING_FLIGHT", "draw_effect",
+__all__ = ["HIDDEN_RANGES", "HIDDEN_NOISE", "EXACT", "EKF_LIKE", "EXCITING_FLIGHT", "draw_effect",
            "estimator_noise", "target_noise", "exciting_flight", "HiddenFlight", "ErrorFall",
            "error_fall",
            "hidden_flight"]
@@ -79,13 +79,19 @@ EXCITING_FLIGHT: dict[str, str] = {"linear_drag": "drag", "quadratic_drag": "dra
                                    "motor_lag": "motor_lag", "ground_effect": "ground_effect",
                                    "camera_focal": "camera", "camera_tilt": "camera"}
 
-#: noise of a hidden flight, standard deviations, white: the state estimate's (in the loop,
+#: noise of a hidden flight, standard deviations: the state estimate's (in the loop,
 #: :meth:`pinnvs.sim.plant.EstimatorNoise.typical`: 2 cm, 2 cm/s, 0.005 rad, 0.005 rad/s,
-#: 2 cm range), the corner detector's (``px``, in the loop through
-#: :class:`~pinnvs.effects.catalog.PixelNoise`) and the AGV odometry's (after the flight,
-#: :func:`target_noise`).
+#: 2 cm range; white unless ``correlation_s`` [s] > 0 makes the position, velocity and
+#: attitude errors Gauss-Markov, :data:`EKF_LIKE`), the corner detector's (``px``, in the loop
+#: through :class:`~pinnvs.effects.catalog.PixelNoise`) and the AGV odometry's
+#: (:func:`target_noise`, white).
 HIDDEN_NOISE = {"p_m": 0.02, "v_mps": 0.02, "att_rad": 0.005, "w_radps": 0.005,
-                "range_m": 0.02, "px": 0.3, "target_p_m": 0.02, "target_v_mps": 0.02}
+                "range_m": 0.02, "px": 0.3, "target_p_m": 0.02, "target_v_mps": 0.02,
+                "correlation_s": 0.0}
+
+#: the estimator's errors as an EKF's output (:meth:`~pinnvs.sim.plant.EstimatorNoise.ekf_like`:
+#: the same magnitudes, correlated over 0.5 s, rates and range white): ``noise=EKF_LIKE``.
+EKF_LIKE = {"correlation_s": 0.5}
 
 #: a noise-free hidden flight (``noise=EXACT``): exact estimate, corners and odometry.
 EXACT = {k: 0.0 for k in HIDDEN_NOISE}
@@ -117,7 +123,7 @@ def estimator_noise(noise: dict | None = None):
     nz = _noise(noise)
     return EstimatorNoise(sigma_p_m=nz["p_m"], sigma_v_mps=nz["v_mps"],
                           sigma_att_rad=nz["att_rad"], sigma_w_radps=nz["w_radps"],
-                          sigma_range_m=nz["range_m"])
+                          sigma_range_m=nz["range_m"], correlation_s=nz["correlation_s"])
 
 
 def target_noise(noise: dict | None = None):
