@@ -136,6 +136,8 @@ def test_two_effects_at_once_are_both_found():
     hf = hidden_flight(1, names=["wind", "torque_bias"])
     d = diagnose(hf.log)
     assert {"wind", "torque_bias"} <= {f.name for f in d.significant}, d.table()
+    for ch in ("translational", "rotational"):      # each effect's channel: the error halves
+        assert_error_halves(d, hf, ch)
 
 
 def test_ground_effect_at_4m_cannot_tell():

@@ -8,6 +8,7 @@ from pinnvs.camera import project
 from pinnvs.diagnose import diagnose
 from pinnvs.diagnose.compare import residuals, rms
 from pinnvs.diagnose.data import prepare
+from pinnvs.diagnose.excite import excitation_flight
 from pinnvs.diagnose.hidden import EXACT, hidden_flight
 from pinnvs.diagnose.models import NominalModel
 from pinnvs.effects.catalog import rotation_xyz
@@ -160,10 +161,21 @@ def test_wind_kz_in_level_flight_is_undetermined_not_a_number():
     assert js["name"] == "wind" and "k_z" in js["undetermined"]
 
 
-@pytest.mark.xfail(strict=True, reason="under typical closed-loop noise the lemniscate (0.5 m/s) "
-                   "no longer resolves the drag inside the wind: linear_drag 'cannot tell', so "
-                   "k_xy and the wind speed are not reported (only the force F = k_xy w)")
-def test_wind_drag_k_xy_recovered_on_the_lemniscate():
+def test_wind_drag_k_xy_undetermined_on_the_lemniscate_recovered_on_the_speed_sweep():
+    """At the lemniscate's constant 0.5 m/s the drag inside the wind does not show under
+    closed-loop noise: the wind's force is reported, k_xy and the wind speed are
+    'undetermined' (no value, and the hint names the flight that tells). On the speed sweep
+    the ground speed varies and both are recovered within 5 %."""
     hf = hidden_flight(11, names=["wind"])
     w = diagnose(hf.log).finding("wind")
-    assert w.params["k_xy"] == pytest.approx(hf.effects[0].k_xy, rel=0.05)
+    assert w.significant and "k_xy" in w.undetermined and "k_xy" not in w.params
+    assert "excitation_flight('drag')" in w.message
+    assert w.params["Fx_N"] == pytest.approx(hf.effects[0].k_xy * hf.effects[0].vx, rel=0.1)
+    for seed in (11, 13):
+        hf = hidden_flight(seed, names=["wind"], **excitation_flight("drag", 20, seed))
+        d = diagnose(hf.log)
+        w, e = d.finding("wind"), hf.effects[0]
+        assert w.significant and d.finding("linear_drag").significant, d.table()
+        assert w.params["k_xy"] == pytest.approx(e.k_xy, rel=0.05)
+        assert np.hypot(w.params["vx"] - e.vx, w.params["vy"] - e.vy) \
+            < 0.05 * np.hypot(e.vx, e.vy)

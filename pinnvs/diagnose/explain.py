@@ -724,7 +724,8 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
         if und:
             msg = (msg + "; " if msg else "") + (
                 f"undetermined on this flight: {', '.join(und)} (a typical value would change "
-                f"the residual by less than {thr:.2f} noise floors; {cls.excited_by})")
+                f"the residual by less than {thr:.2f} noise floors; "
+                f"{cls.undetermined_hint or cls.excited_by})")
         sd_nm = {k: v for k, v in stds.get(nm, {}).items() if k not in und}
         findings.append(Finding(nm, status, float(shares[nm]), params, sd_nm,
                                 {**cls.coef_units, **cls().units()} if _default_ok(cls)

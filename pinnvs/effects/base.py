@@ -111,6 +111,9 @@ class Effect:
     nonnegative: ClassVar[tuple[str, ...]] = ()
     #: other catalog effects that this one produces as a by-product (wind acts through drag).
     implies: ClassVar[tuple[str, ...]] = ()
+    #: a flight that would determine the terms this effect shares with those it implies,
+    #: said when they are undetermined (default: :attr:`excited_by`).
+    undetermined_hint: ClassVar[str] = ""
     #: profile parameters -> (low, high) search range: parameters that enter the regressors
     #: nonlinearly (``regressors(sig, **profile)``), found by a 1-D search in diagnosis
     #: (motor lag's time constant); empty for a linear-in-parameters effect.

@@ -203,6 +203,10 @@ class Wind(Effect):
     coef_units: ClassVar[dict[str, str]] = {"Fx_N": "N", "Fy_N": "N"}
     excited_by: ClassVar[str] = "any flight (the wind force is there at hover)"
     implies: ClassVar[tuple[str, ...]] = ("linear_drag",)
+    undetermined_hint: ClassVar[str] = (
+        "the drag inside the wind (and so the wind speed) needs a flight whose ground speed "
+        "varies -- drag grows with the air-relative velocity, the wind force does not: the "
+        "speed sweep, pinnvs.diagnose.excite.excitation_flight('drag')")
     #: parameters the fit does not estimate (reported as undetermined, never as 0)
     unfitted: ClassVar[tuple[str, ...]] = ("vz",)
 
