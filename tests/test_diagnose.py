@@ -6,14 +6,9 @@ import pandas as pd
 import pytest
 
 from pinnvs.diagnose import diagnose
-from pinnvs.diagnose.hidden import error_fall, hidden_flight
+from pinnvs.diagnose.hidden import AFFECTED_CHANNEL, error_fall, hidden_flight
 from pinnvs.logs import FlightLog, LogError, load_log
 
-CHANNEL = {"linear_drag": "translational", "quadratic_drag": "translational",
-           "wind": "translational", "thrust_scale": "translational",
-           "vertical_force": "translational", "motor_lag": "translational",
-           "ground_effect": "translational", "torque_bias": "rotational",
-           "camera_focal": "pixel", "camera_tilt": "pixel"}
 
 def assert_error_halves(d, hf, ch):
     """Issue 5's criterion (:attr:`pinnvs.diagnose.hidden.ErrorFall.halved`): the held-out
@@ -36,7 +31,7 @@ def test_drawn_effect_is_ranked_first_flagged_and_halves_the_error(seed):
     name = hf.names[0]
     assert top.name == name and top.status == "significant", d.table()
     assert [f.name for f in d.significant] == [name], d.table()
-    assert_error_halves(d, hf, CHANNEL[name])
+    assert_error_halves(d, hf, AFFECTED_CHANNEL[name])
 
 
 def test_error_beyond_noise_recovers_a_known_signal_under_white_noise():

@@ -8,7 +8,7 @@ from pinnvs.diagnose.data import (channel_floor, integrated_residual, prepare, r
                                   robust_noise_sigma, smooth, smoothed_rate_floor,
                                   smoothing_window)
 from pinnvs.diagnose.excite import excitation_flight
-from pinnvs.diagnose.hidden import EKF_LIKE, hidden_flight
+from pinnvs.diagnose.hidden import AFFECTED_CHANNEL, EKF_LIKE, error_fall, hidden_flight
 
 DT = 0.02                                   # 50 Hz
 
@@ -107,3 +107,18 @@ def test_an_effect_seen_in_too_few_parts_of_the_flight_is_not_flagged():
     assert [f.name for f in d.significant] == ["quadratic_drag"], d.table()
     focal = d.finding("camera_focal")
     assert focal.status == "cannot tell" and "parts of the fit" in focal.message
+
+
+@pytest.mark.parametrize("seed", [1, 7, 21, 28])
+def test_drawn_effect_found_under_ekf_like_estimator_errors(seed):
+    """The issue's test under Gauss-Markov (EKF-like) estimator errors instead of white ones:
+    ranked first, significant, error halved. (Not asserted: nothing else flagged -- in 4 of
+    8 torque-bias tracking flights of seeds 0-59 a small camera_focal, delta 0.03-0.05, is
+    flagged beside it: pose errors correlated over 0.5 s reach the image through the
+    controller's feedback, an errors-in-variables bias of the marker-centre fit.)"""
+    hf = hidden_flight(seed, excite=True, noise=EKF_LIKE)
+    d = diagnose(hf.log)
+    name = hf.names[0]
+    assert d.findings[0].name == name and d.findings[0].status == "significant", d.table()
+    fall = error_fall(d, hf, AFFECTED_CHANNEL[name])
+    assert fall.halved, f"{fall}\n{d.table()}"

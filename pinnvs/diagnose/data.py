@@ -28,9 +28,10 @@ variance of second differences at lags 1..8 tells the two apart (:func:`rate_noi
 White part and walk are carried through the exact linear filter (difference, divide by
 ``dt``, Savitzky-Golay) to give the noise floor of each residual component: "the model
 fails" means a residual beyond that floor. The pixel residual's floor is likewise estimated on the residual itself (its
-noise comes from the logged pose as much as from the pixels), as white noise: a pose error
-correlated over ~0.5 s (an EKF's) is not identifiable from second differences of a level,
-and there this floor reads low (2.0 against ~3.4 px on our EKF-like logs). No floor is taken below
+noise comes from the logged pose as much as from the pixels), with second differences at
+one sample and at 1 s (:func:`level_noise_sigma`): a pose error correlated over ~0.5 s (an
+EKF's) hardly shows at one sample (there it read 1.45 against 2.4 px per axis on our
+EKF-like logs). No floor is taken below
 :data:`RESOLUTION` (0.005 m/s^2, 0.005 rad/s^2, 0.1 px).
 
 **Held-out floor and the error beyond noise.** The same estimator, run on the held-out rows
@@ -71,7 +72,7 @@ UNSMOOTHED = ("pixel", "pixel_accel")
 
 __all__ = ["RESOLUTION", "UNSMOOTHED", "LogData", "prepare", "smoothing_window",
            "robust_noise_sigma", "smooth", "height_over_surface_m", "smoothed_rate_floor",
-           "rate_noise", "integrated_residual", "heldout_floor", "channel_floor", "error_beyond_noise"]
+           "rate_noise", "level_noise_sigma", "integrated_residual", "heldout_floor", "channel_floor", "error_beyond_noise"]
 
 
 @dataclass
@@ -194,6 +195,33 @@ def rate_noise(x: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     return s_w.reshape(x.shape[1:]), q.reshape(x.shape[1:])
 
 
+#: lag [s] of the second differences that see a level's correlated noise (its plateau)
+LEVEL_LAG_S = 1.0
+
+
+def level_noise_sigma(x: np.ndarray, dt_s: float) -> np.ndarray:
+    """Noise sd of each column of a level compared sample by sample (the marker-centre pixel
+    residual [px]), white or correlated: the larger of :func:`robust_noise_sigma` (one-lag
+    second differences: white noise) and the same estimator at the lag :data:`LEVEL_LAG_S`
+    (1 s). Noise correlated over ``tau`` (an EKF's pose error, tau ~0.5 s, seen through the
+    projection) has nearly its whole variance in the second differences at a lag of a few
+    ``tau`` (83 % at 2 tau) and little at one sample, while a slow signal adds only
+    ``(lag)^4`` times its squared second derivative. NaN rows (marker not in view) break
+    the differences; with fewer than 30 differences at the long lag the white estimate
+    stands."""
+    x = np.asarray(x, dtype=float)
+    x2 = x.reshape(len(x), -1)
+    s_w = robust_noise_sigma(x2)
+    L = max(int(round(LEVEL_LAG_S / dt_s)), 1)
+    if len(x2) <= 2 * L:
+        return s_w.reshape(x.shape[1:])
+    d = x2[2 * L:] - 2 * x2[L:-L] + x2[:-2 * L]
+    if np.sum(np.all(np.isfinite(d), axis=1)) < 30:
+        return s_w.reshape(x.shape[1:])
+    s_long = np.sqrt(_clipped_var(d) / 6.0)
+    return np.fmax(s_w, s_long).reshape(x.shape[1:])
+
+
 def smoothed_rate_floor(x: np.ndarray, dt_s: float, window: int) -> np.ndarray:
     """Noise floor of ``smooth(diff(x) / dt_s, window)`` per column of ``x``: its white and
     random-walk noise (:func:`rate_noise`) carried through the exact linear filter
@@ -242,8 +270,9 @@ def _channel_floors(src: dict[str, np.ndarray], dt_s: float, window: int
         if c in src:
             out[c] = smoothed_rate_floor(src[c], dt_s, window)
     if "pixel" in src:
-        r = src["pixel"][np.all(np.isfinite(src["pixel"]), axis=1)]
-        out["pixel"] = np.nan_to_num(robust_noise_sigma(r) if len(r) > 10
+        r = src["pixel"]
+        out["pixel"] = np.nan_to_num(level_noise_sigma(r, dt_s)
+                                     if np.sum(np.all(np.isfinite(r), axis=1)) > 10
                                      else np.full(2, np.nan), nan=1.0)
     if "pixel_accel" in src:
         c_ok = src["pixel_accel"][np.all(np.isfinite(src["pixel_accel"]), axis=(1, 2))]
@@ -410,7 +439,8 @@ def prepare(log: FlightLog, smooth_s: float = 0.4, model=None) -> LogData:
         # projection uses, so its floor is estimated on the residual itself (second
         # differences remove its slow, structured part); pixel residuals are not smoothed
         r_px = uv - project(sig.p_cam_m, sig.f_px)
-        s_px = robust_noise_sigma(r_px[ok]) if ok.sum() > 10 else np.full(2, np.nan)
+        s_px = (level_noise_sigma(np.where(ok[:, None], r_px, np.nan), dt_med)
+                if ok.sum() > 10 else np.full(2, np.nan))
         floor["pixel"] = np.nan_to_num(s_px, nan=1.0)
         sigma["pixel"] = s_px
         noise_src["pixel"] = np.where(ok[:, None], r_px, np.nan)

@@ -39,7 +39,7 @@ from ..effects.catalog import (CameraFocal, CameraTilt, GroundEffect, LinearDrag
                                VerticalForce, Wind)
 from ..logs import FlightLog
 
-__all__ = ["HIDDEN_RANGES", "HIDDEN_NOISE", "EXACT", "EKF_LIKE", "EXCITING_FLIGHT", "draw_effect",
+__all__ = ["HIDDEN_RANGES", "HIDDEN_NOISE", "EXACT", "EKF_LIKE", "AFFECTED_CHANNEL", "EXCITING_FLIGHT", "draw_effect",
            "estimator_noise", "target_noise", "exciting_flight", "HiddenFlight", "ErrorFall",
            "error_fall",
            "hidden_flight"]
@@ -71,6 +71,14 @@ HIDDEN_RANGES: dict[str, Callable[[np.random.Generator], Effect]] = {
     "camera_tilt": lambda r: CameraTilt(roll_rad=_signed(r, 0.015, 0.04),
                                         pitch_rad=_signed(r, 0.015, 0.04)),
 }
+
+#: effect name -> the held-out error channel it shows in (``Diagnosis.error_before`` keys):
+#: where the hidden-effect tests ask for the error to halve.
+AFFECTED_CHANNEL: dict[str, str] = {
+    "linear_drag": "translational", "quadratic_drag": "translational", "wind": "translational",
+    "thrust_scale": "translational", "vertical_force": "translational",
+    "motor_lag": "translational", "ground_effect": "translational",
+    "torque_bias": "rotational", "camera_focal": "pixel", "camera_tilt": "pixel"}
 
 #: effect name -> the excitation flight (:func:`pinnvs.diagnose.excite.excitation_flight`
 #: kind) that tells it apart; an effect not listed is excited by the default lemniscate.
