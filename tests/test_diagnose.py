@@ -198,3 +198,17 @@ def test_malformed_log_is_named(tmp_path):
         load_log(path)
     from pinnvs.cli import main
     assert main(["diagnose", str(path)]) == 2
+
+
+@pytest.mark.parametrize("seed", [1, 21, 2])
+def test_a_log_at_another_rate_is_diagnosed_alike(seed):
+    """Nothing may depend on our 50 Hz: the same hidden-effect flights logged at 25 Hz
+    (thrust scale, motor lag, focal scale) are found and their errors halve. (At 10 Hz the
+    thrust scale turns ambiguous with a vertical force and a 60 ms motor lag's error no
+    longer halves: a 100 ms log interval is longer than the lag.)"""
+    hf = hidden_flight(seed, excite=True, log_hz=25.0)
+    assert np.median(np.diff(hf.log.t)) == pytest.approx(0.04)
+    d = diagnose(hf.log)
+    name = hf.names[0]
+    assert [(f.name, f.status) for f in d.significant] == [(name, "significant")], d.table()
+    assert_error_halves(d, hf, AFFECTED_CHANNEL[name])
