@@ -7,6 +7,7 @@ import pytest
 
 from pinnvs.diagnose import diagnose
 from pinnvs.diagnose.hidden import AFFECTED_CHANNEL, error_fall, hidden_flight
+from pinnvs.effects.base import REGISTRY
 from pinnvs.logs import FlightLog, LogError, load_log
 
 
@@ -30,7 +31,9 @@ def test_drawn_effect_is_ranked_first_flagged_and_halves_the_error(seed):
     top = d.findings[0]
     name = hf.names[0]
     assert top.name == name and top.status == "significant", d.table()
-    assert [f.name for f in d.significant] == [name], d.table()
+    # nothing else, but what the effect acts through (wind: the drag on the air-relative
+    # velocity, reported as linear_drag beside it)
+    assert {f.name for f in d.significant} - set(REGISTRY[name].implies) == {name}, d.table()
     assert_error_halves(d, hf, AFFECTED_CHANNEL[name])
 
 

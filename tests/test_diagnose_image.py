@@ -161,21 +161,22 @@ def test_wind_kz_in_level_flight_is_undetermined_not_a_number():
     assert js["name"] == "wind" and "k_z" in js["undetermined"]
 
 
-def test_wind_drag_k_xy_undetermined_on_the_lemniscate_recovered_on_the_speed_sweep():
-    """At the lemniscate's constant 0.5 m/s the drag inside the wind does not show under
-    closed-loop noise: the wind's force is reported, k_xy and the wind speed are
-    'undetermined' (no value, and the hint names the flight that tells). On the speed sweep
-    the ground speed varies and both are recovered within 5 %."""
+def test_wind_drag_k_xy_recovered_and_told_apart_on_the_speed_sweep():
+    """The drag inside the wind (F = -k_xy (v - w)): on the lemniscate (constant 0.5 m/s)
+    k_xy and the wind speed are recovered within 5 %, but linear and quadratic drag cannot be
+    told apart at constant speed (reported 'ambiguous', naming the flight that tells); on the
+    speed sweep the drag is linear drag, unambiguously."""
     hf = hidden_flight(11, names=["wind"])
-    w = diagnose(hf.log).finding("wind")
-    assert w.significant and "k_xy" in w.undetermined and "k_xy" not in w.params
-    assert "excitation_flight('drag')" in w.message
-    assert w.params["Fx_N"] == pytest.approx(hf.effects[0].k_xy * hf.effects[0].vx, rel=0.1)
+    d = diagnose(hf.log)
+    w, e = d.finding("wind"), hf.effects[0]
+    assert w.significant and w.params["k_xy"] == pytest.approx(e.k_xy, rel=0.05), d.table()
+    lin = d.finding("linear_drag")
+    assert lin.status == "ambiguous" and "quadratic_drag" in lin.ambiguous_with, d.table()
     for seed in (11, 13):
         hf = hidden_flight(seed, names=["wind"], **excitation_flight("drag", 20, seed))
         d = diagnose(hf.log)
         w, e = d.finding("wind"), hf.effects[0]
-        assert w.significant and d.finding("linear_drag").significant, d.table()
+        assert w.significant and d.finding("linear_drag").status == "significant", d.table()
         assert w.params["k_xy"] == pytest.approx(e.k_xy, rel=0.05)
         assert np.hypot(w.params["vx"] - e.vx, w.params["vy"] - e.vy) \
             < 0.05 * np.hypot(e.vx, e.vy)

@@ -100,13 +100,16 @@ def test_an_effect_seen_in_too_few_parts_of_the_flight_is_not_flagged():
     """The speed sweep flies 3 m beside the ground vehicle: the marker passes through the
     image in ~10 % of the samples, in two of the five cross-validation blocks. A fit to those
     passes used to flag camera_focal and camera_tilt beside the drag (and made the held-out
-    pixel error 8x worse); now the camera effects cannot be validated and are not flagged."""
-    hf = hidden_flight(30, excite=True)
-    assert hf.names == ["quadratic_drag"]
-    d = diagnose(hf.log)
-    assert [f.name for f in d.significant] == ["quadratic_drag"], d.table()
-    focal = d.finding("camera_focal")
-    assert focal.status == "cannot tell" and "parts of the fit" in focal.message
+    pixel error 8x worse); now they are not flagged (the corner accelerations' floor is
+    estimated on their residual, which holds the pose noise of the prediction, and an effect
+    must hold in 3 of the 5 blocks). Also 40 s of the same flight (3 of 5 blocks see the
+    marker)."""
+    for seed, dur in ((30, 20.0), (23, 40.0)):
+        hf = hidden_flight(seed, excite=True, duration_s=dur)
+        assert hf.flight["controller"].name == "speed-sweep"
+        d = diagnose(hf.log)
+        assert [f.name for f in d.significant] == hf.names, d.table()
+        assert d.error_after["pixel"] <= 1.05 * d.error_before["pixel"], d.table()
 
 
 @pytest.mark.parametrize("seed", [1, 7, 21, 28])
@@ -122,3 +125,13 @@ def test_drawn_effect_found_under_ekf_like_estimator_errors(seed):
     assert d.findings[0].name == name and d.findings[0].status == "significant", d.table()
     fall = error_fall(d, hf, AFFECTED_CHANNEL[name])
     assert fall.halved, f"{fall}\n{d.table()}"
+
+
+def test_a_real_effect_seen_in_two_parts_of_the_fit_is_cannot_tell():
+    """A real mount tilt on the speed sweep, which sees the marker in ~7 % of the samples, in
+    2 of the 5 cross-validation blocks: the diagnosis does not flag it from so little and
+    says that the data cannot tell (the rule of 3 blocks), not that it is absent."""
+    hf = hidden_flight(1, names=["camera_tilt"], **excitation_flight("drag", 20, 1))
+    assert hf.log.col("visible").mean() < 0.15
+    f = diagnose(hf.log).finding("camera_tilt")
+    assert f.status == "cannot tell" and "2 of the 5 parts of the fit" in f.message, f.message

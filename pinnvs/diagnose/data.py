@@ -28,10 +28,14 @@ variance of second differences at lags 1..8 tells the two apart (:func:`rate_noi
 White part and walk are carried through the exact linear filter (difference, divide by
 ``dt``, Savitzky-Golay) to give the noise floor of each residual component: "the model
 fails" means a residual beyond that floor. The pixel residual's floor is likewise estimated on the residual itself (its
-noise comes from the logged pose as much as from the pixels), with second differences at
-one sample and at 1 s (:func:`level_noise_sigma`): a pose error correlated over ~0.5 s (an
-EKF's) hardly shows at one sample (there it read 1.45 against 2.4 px per axis on our
-EKF-like logs). No floor is taken below
+noise comes from the logged pose as much as from the pixels); the corner accelerations'
+floor from the corners' own noise through the Savitzky-Golay second derivative. Both are
+estimated again (:func:`refine_floors`) on the residual of the model a first diagnosis
+found, with second differences at one sample and at 1 s (:func:`level_noise_sigma`): a pose
+error correlated over ~0.5 s (an EKF's) hardly shows at one sample (there it read 1.45
+against 2.4 px per axis on our EKF-like logs), and the corner accelerations' prediction
+takes the logged, noisy pose, rates and target (on our closed-loop logs their residual holds
+~40 px/s^2 of noise where the corners alone give ~10). No floor is taken below
 :data:`RESOLUTION` (0.005 m/s^2, 0.005 rad/s^2, 0.1 px).
 
 **Held-out floor and the error beyond noise.** The same estimator, run on the held-out rows
@@ -72,7 +76,7 @@ UNSMOOTHED = ("pixel", "pixel_accel")
 
 __all__ = ["RESOLUTION", "UNSMOOTHED", "LogData", "prepare", "smoothing_window",
            "robust_noise_sigma", "smooth", "height_over_surface_m", "smoothed_rate_floor",
-           "rate_noise", "level_noise_sigma", "integrated_residual", "heldout_floor", "channel_floor", "error_beyond_noise"]
+           "rate_noise", "level_noise_sigma", "integrated_residual", "refine_floors", "heldout_floor", "channel_floor", "error_beyond_noise"]
 
 
 @dataclass
@@ -262,22 +266,30 @@ def _corner_floor(corners: np.ndarray, window: int, dt_s: float) -> np.ndarray:
     return np.tile(np.nan_to_num(s_c, nan=1.0), 4) * float(np.sqrt(np.sum(h2 ** 2)))
 
 
-def _channel_floors(src: dict[str, np.ndarray], dt_s: float, window: int
-                    ) -> dict[str, np.ndarray]:
-    """The floor of each channel from its noise series (see :class:`LogData.noise_src`)."""
+def _channel_floors(src: dict[str, np.ndarray], dt_s: float, window: int,
+                    correlated: bool = True) -> dict[str, np.ndarray]:
+    """The floor of each channel from its noise series (see :class:`LogData.noise_src`);
+    ``correlated``: the image channels' floors also see noise correlated over ~0.5 s
+    (:func:`level_noise_sigma` on their residuals: only on the residual of a model that
+    already holds the effects found, whose slow signal would otherwise read as noise)."""
     out = {}
     for c in ("accel_world", "alpha_body"):
         if c in src:
             out[c] = smoothed_rate_floor(src[c], dt_s, window)
     if "pixel" in src:
         r = src["pixel"]
-        out["pixel"] = np.nan_to_num(level_noise_sigma(r, dt_s)
+        est = level_noise_sigma if correlated else \
+            (lambda x, _dt: robust_noise_sigma(x[np.all(np.isfinite(x), axis=1)]))
+        out["pixel"] = np.nan_to_num(est(r, dt_s)
                                      if np.sum(np.all(np.isfinite(r), axis=1)) > 10
                                      else np.full(2, np.nan), nan=1.0)
     if "pixel_accel" in src:
         c_ok = src["pixel_accel"][np.all(np.isfinite(src["pixel_accel"]), axis=(1, 2))]
         if len(c_ok) > 10:      # else: too few visible rows to estimate (caller falls back)
             out["pixel_accel"] = _corner_floor(c_ok, window, dt_s)
+            r = src.get("pixel_accel_residual")
+            if correlated and r is not None and np.sum(np.all(np.isfinite(r), axis=1)) > 10:
+                out["pixel_accel"] = np.fmax(out["pixel_accel"], level_noise_sigma(r, dt_s))
     return {c: np.maximum(np.nan_to_num(f, nan=RESOLUTION[c]), RESOLUTION[c])
             for c, f in out.items()}
 
@@ -302,9 +314,35 @@ def heldout_floor(ld: LogData, split: int, models=()) -> dict[str, np.ndarray]:
         pred = m.predict(ld.sig)
         alt = {c: integrated_residual(ld.meas[c], pred[c], ld.sig.dt)[split:]
                for c in ("accel_world", "alpha_body") if c in fl and c in pred}
+        if "pixel" in fl and "pixel" in pred and "pixel" in ld.meas:
+            alt["pixel"] = (ld.meas["pixel"] - pred["pixel"])[split:]
+        if "pixel_accel" in fl and "pixel_accel" in pred and "pixel_accel" in src:
+            alt["pixel_accel"] = src["pixel_accel"]
+            alt["pixel_accel_residual"] = (ld.meas["pixel_accel"] - pred["pixel_accel"])[split:]
         for c, f in _channel_floors(alt, dt_s, ld.window).items():
             fl[c] = np.minimum(fl[c], f)
     return {c: fl.get(c, ld.floor[c]) for c in ld.floor}
+
+
+def refine_floors(ld: LogData, model) -> LogData:
+    """``ld`` with every channel's noise floor estimated again on the residual of ``model``
+    (the base model with the effects a first pass found): the translational and rotational
+    floors on its :func:`integrated_residual`, the image channels' also seeing correlated
+    noise (:func:`level_noise_sigma`, which a first pass cannot use: on the base model's
+    residual a camera effect's slow signal would read as noise). Same resolution limits."""
+    from dataclasses import replace
+    pred = model.predict(ld.sig)
+    dt_s = float(np.median(ld.sig.dt))
+    src = dict(ld.noise_src or {})
+    for c in ("accel_world", "alpha_body"):
+        if c in pred:
+            src[c] = integrated_residual(ld.meas[c], pred[c], ld.sig.dt)
+    if "pixel" in ld.meas and "pixel" in pred:
+        src["pixel"] = ld.meas["pixel"] - pred["pixel"]
+    if "pixel_accel" in ld.meas and "pixel_accel" in pred:
+        src["pixel_accel_residual"] = ld.meas["pixel_accel"] - pred["pixel_accel"]
+    fl = _channel_floors(src, dt_s, ld.window, correlated=True)
+    return replace(ld, floor={c: fl.get(c, f) for c, f in ld.floor.items()}, noise_src=src)
 
 
 def channel_floor(floor_components: np.ndarray, channel: str) -> float:
@@ -439,8 +477,7 @@ def prepare(log: FlightLog, smooth_s: float = 0.4, model=None) -> LogData:
         # projection uses, so its floor is estimated on the residual itself (second
         # differences remove its slow, structured part); pixel residuals are not smoothed
         r_px = uv - project(sig.p_cam_m, sig.f_px)
-        s_px = (level_noise_sigma(np.where(ok[:, None], r_px, np.nan), dt_med)
-                if ok.sum() > 10 else np.full(2, np.nan))
+        s_px = robust_noise_sigma(r_px[ok]) if ok.sum() > 10 else np.full(2, np.nan)
         floor["pixel"] = np.nan_to_num(s_px, nan=1.0)
         sigma["pixel"] = s_px
         noise_src["pixel"] = np.where(ok[:, None], r_px, np.nan)
@@ -474,10 +511,13 @@ def prepare(log: FlightLog, smooth_s: float = 0.4, model=None) -> LogData:
         sigma[c] = robust_noise_sigma(noise_src[c])
         # exact noise gain of difference / dt followed by Savitzky-Golay smoothing
         floor[c] = smoothed_rate_floor(noise_src[c], dt_med, window)
+    if "pixel_accel" in floor and "pixel_accel" in pred:
+        noise_src["pixel_accel_residual"] = meas["pixel_accel"] - pred["pixel_accel"]
     floor = {c: np.maximum(np.nan_to_num(f, nan=RESOLUTION[c]), RESOLUTION[c])
              for c in CHANNELS if (f := floor.get(c)) is not None}
     sigma = {c: sigma[c] for c in CHANNELS if c in sigma}
-    noise_src = {c: noise_src[c] for c in CHANNELS if c in noise_src}
+    noise_src = {c: noise_src[c] for c in (*CHANNELS, "pixel_accel_residual")
+                 if c in noise_src}
     return LogData(sig=sig, meas=meas, window=window, floor=floor, sigma_meas=sigma,
                    noise_src=noise_src)
 

@@ -15,7 +15,11 @@ clears both thresholds:
 * ``min_share``: at least this share of the residual power still unexplained (default 1 %),
   and
 * ``min_floor``: at least this much mean power per touched sample in noise-floor units
-  (default 0.1, i.e. an effect whose RMS is >= ~0.3 noise floors): "above the noise floor".
+  (default 0.1, i.e. an effect whose RMS is >= ~0.3 noise floors): "above the noise floor",
+  judged in the channel where the effect shows best (a camera effect acts on the marker
+  centre and on the corner accelerations; the pose noise in the latter's prediction must
+  not dilute what the former shows). The "cannot tell" excitation and the undetermined
+  terms below are judged per channel alike.
 
 **Profile parameters.** An effect whose parameter enters its regressors nonlinearly
 (``Effect.profile``: motor lag's time constant ``tau``) contributes a fixed-coefficient
@@ -42,6 +46,13 @@ are reported, as ``ambiguous``. **Cannot tell.** An effect not selected is ``can
 when a *typical* magnitude of it (``Effect.typical``) would change the residual by less than
 the detection threshold on this flight (after what the selected effects already explain):
 the flight does not excite it, and the report names a flight that would.
+
+**Two passes.** The noise floors whiten everything above, so they are estimated twice: a
+first diagnosis uses floors from the base model's residual (white noise for the image
+channels); the floors are then estimated again on the residual of the model it found
+(:func:`pinnvs.diagnose.data.refine_floors`, where the image channels' floors also see noise
+correlated over ~0.5 s: on the base residual a camera effect's slow signal would read as
+noise), and the diagnosis is made again with them: the second pass is the result.
 
 **Outliers.** Intervals where a residual component deviates from its median by more than
 10 times its median absolute deviation and by more than 10 noise floors (touch-down impacts, glitches) are left out of fit and test.
@@ -80,7 +91,7 @@ from ..effects.signals import CHANNEL_UNITS, CHANNELS
 from ..logs import FlightLog
 from .compare import residuals, rms
 from .data import (UNSMOOTHED, LogData, channel_floor, error_beyond_noise, heldout_floor,
-                   prepare, robust_noise_sigma)
+                   prepare, refine_floors, robust_noise_sigma)
 from .models import AugmentedModel, FittedEffect, Model, NominalModel
 
 __all__ = ["DEFAULT_LIBRARY", "Finding", "Diagnosis", "diagnose", "design"]
@@ -356,6 +367,28 @@ def _block_sse(D: _Design, names, train: np.ndarray, blocks: list[np.ndarray]
     return np.array([_sse(D, names, train & ~b, train & b) for b in blocks])
 
 
+def _cv_rows(D: _Design, names, train: np.ndarray, blocks: list[np.ndarray]) -> np.ndarray:
+    """Cross-validated residual of each row (fit on the other blocks); 0 outside ``train``."""
+    out = np.zeros(len(D.y))
+    for b in blocks:
+        fit, ev = train & ~b, train & b
+        beta = _lstsq(_stack(D, names, fit), _target(D, names, fit))
+        out[ev] = _target(D, names, ev) - _stack(D, names, ev) @ beta
+    return out
+
+
+def _power_per_sample(x2: np.ndarray, rows: np.ndarray, chan: np.ndarray) -> float:
+    """The largest, over the channels, mean of ``x2`` over ``rows`` of that channel: an
+    effect is judged in the channel where it shows best (a camera effect in the pixel
+    channel is not diluted by the corner accelerations, whose floor the pose noise sets)."""
+    best = 0.0
+    for c in np.unique(chan[rows]):
+        m = rows & (chan == c)
+        if m.any():
+            best = max(best, float(np.mean(x2[m])))
+    return best
+
+
 def _cv_sse(D: _Design, names, train: np.ndarray, blocks: list[np.ndarray]) -> float:
     return float(np.sum(_block_sse(D, names, train, blocks)))
 
@@ -438,11 +471,15 @@ def _bootstrap(D: _Design, names, train, rng, n_boot=100, block_intervals=50):
 
 
 def _undetermined_terms(D: _Design, selected, train, thr: float) -> dict[str, list[str]]:
-    """Terms of the selected effects (with more than one term) whose typical magnitude
-    (``Effect.typical``) changes the residual by less than ``thr`` noise floors RMS, beyond all
-    the other selected terms and above the term's regressor noise."""
+    """Terms of the selected effects (with more than one term) whose magnitude -- the typical
+    one (``Effect.typical``), or the fitted one where that is larger -- changes the residual
+    by less than ``thr`` noise floors RMS, beyond all the other selected terms and above the
+    term's regressor noise (a tilt of 0.03 rad fitted where a typical 0.01 rad would not
+    show is determined; a level flight's k_z is not)."""
     cols = [(nm, j) for nm in selected for j in range(len(D.terms[nm]))]
     out: dict[str, list[str]] = {}
+    beta = _lstsq(_stack(D, selected, train), _target(D, selected, train))
+    fitted = dict(zip(cols, np.abs(beta)))
     for nm, j in cols:
         if len(D.terms[nm]) < 2:
             continue
@@ -450,6 +487,7 @@ def _undetermined_terms(D: _Design, selected, train, thr: float) -> dict[str, li
         typ = REGISTRY[nm].typical.get(tm, 0.0)
         if typ == 0.0:
             continue
+        typ = max(abs(typ), float(fitted.get((nm, j), 0.0)))
         c = D.X[nm][train, j] * typ
         nvar = (D.noise[nm][train, j] * typ) ** 2
         A = np.column_stack([np.zeros((len(c), 0))] + [D.X[o][train, i] for o, i in cols
@@ -457,8 +495,7 @@ def _undetermined_terms(D: _Design, selected, train, thr: float) -> dict[str, li
         if A.shape[1]:
             c = c - A @ _lstsq(A, c)
         touch = D.X[nm][train, j] != 0
-        exc = float(np.sqrt(max(np.mean(c[touch] ** 2) - np.mean(nvar[touch]), 0.0))) \
-            if touch.any() else 0.0
+        exc = float(np.sqrt(max(_power_per_sample(c ** 2 - nvar, touch, D.chan[train]), 0.0)))
         if exc < thr:
             out.setdefault(nm, []).append(tm)
     return out
@@ -491,13 +528,21 @@ def _error(res: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, float]:
 def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
              base: Model | None = None, *, fit_fraction: float = 0.7, smooth_s: float = 0.4,
              min_share: float = 0.01, min_floor: float = 0.1, min_t: float = 3.0,
-             ambiguity_ratio: float = 0.9, seed: int = 0) -> Diagnosis:
+             ambiguity_ratio: float = 0.9, seed: int = 0, refine: bool = True) -> Diagnosis:
     """Compare ``base`` (default: the nominal model) with ``log``, explain the residual with the
     effects of ``library`` (default :data:`DEFAULT_LIBRARY`; user-registered effects too), add
     the significant ones and measure the held-out error before and after.
 
-    See the module docstring for the method and the thresholds.
+    See the module docstring for the method and the thresholds. ``refine``: estimate the
+    noise floors again on the residual of the model found and diagnose once more with them
+    (:func:`pinnvs.diagnose.data.refine_floors`; the second pass is the result).
     """
+    if refine:
+        kw = dict(library=library, base=base, fit_fraction=fit_fraction, smooth_s=smooth_s,
+                  min_share=min_share, min_floor=min_floor, min_t=min_t,
+                  ambiguity_ratio=ambiguity_ratio, seed=seed)
+        first = diagnose(log, refine=False, **kw)
+        return diagnose(refine_floors(first.data, first.model_after), refine=False, **kw)
     base = base or NominalModel()
     ld = log if isinstance(log, LogData) else prepare(log, smooth_s=smooth_s, model=base)
     names_all = list(library or DEFAULT_LIBRARY)
@@ -558,14 +603,17 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
             break
         best = max(cand, key=cand.get)
         g = cand[best]
-        n_touch = max(int((train & D.touched[best]).sum()), 1)
-        if g / max(cur, 1e-300) < min_share or g / n_touch < min_floor:
+        if best in D.grid:
+            _profile(D, best, selected + [best], train, blocks)
+        r_cur = _cv_rows(D, selected, train, blocks)
+        touch_rows = train & D.touched[best]
+        gain_ps = _power_per_sample(r_cur ** 2 - _cv_rows(D, selected + [best], train, blocks)
+                                    ** 2, touch_rows, D.chan)
+        if g / max(cur, 1e-300) < min_share or gain_ps < min_floor:
             break
         # validated across the flight: the effect must act in, and lower the error of, at
         # least MIN_BLOCKS of the cross-validation blocks (a gain from one pass of the marker
         # through the image, or from one glitch, is not an effect of the vehicle)
-        if best in D.grid:
-            _profile(D, best, selected + [best], train, blocks)
         acts = np.array([bool(np.any(train & b & D.touched[best])) for b in blocks])
         better = (cur_blocks - _block_sse(D, selected + [best], train, blocks)) > 0
         if acts.sum() < MIN_BLOCKS:
@@ -586,8 +634,12 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
         for r, gr in cand.items():
             if r == best or gr < ambiguity_ratio * g:
                 continue
+            r_riv = _cv_rows(D, selected + [r], train, blocks)
             beyond = (cur - gr) - _cv_sse(D, selected + [r, best], train, blocks)
-            if beyond / max(cur - gr, 1e-300) < min_share or beyond / n_touch < min_floor:
+            beyond_ps = _power_per_sample(
+                r_riv ** 2 - _cv_rows(D, selected + [r, best], train, blocks) ** 2,
+                touch_rows, D.chan)
+            if beyond / max(cur - gr, 1e-300) < min_share or beyond_ps < min_floor:
                 rv.append((r, gr / g))
         selected.append(best)
         gains[best] = g
@@ -679,9 +731,10 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
             c = c - A_oth @ _lstsq(A_oth, c)
         touch = D.touched[nm][train]
         # only what stands above the regressor's own noise excites the effect (a smooth path
-        # has command jitter, not thrust-rate content, in its motor-lag regressor)
-        excitation[nm] = float(np.sqrt(max(np.mean(c[touch] ** 2) - np.mean(nvar[touch]),
-                                           0.0))) if touch.any() else 0.0
+        # has command jitter, not thrust-rate content, in its motor-lag regressor); judged in
+        # the channel where it shows best
+        excitation[nm] = float(np.sqrt(max(_power_per_sample(c ** 2 - nvar, touch,
+                                                             D.chan[train]), 0.0)))
 
     # ---- the model with the effects added, and the errors -------------------------------
     fitted = [FittedEffect(nm, coefs[nm], stds.get(nm, {})) for nm in selected]
