@@ -13,9 +13,9 @@ filtered one-step difference is a Savitzky-Golay derivative of the velocity. Fil
 residual and regressors alike keeps the linear fit unbiased.
 
 **Noise floor.** The measurement noise ``sigma`` of ``v`` (and ``w``, and the pixels) is
-estimated from the data by the robust second-difference estimator
-``sigma = MAD(Delta^2 x) / (0.6745 sqrt(6))`` (for a smooth signal plus white noise, the
-second difference is dominated by the noise, whose variance it multiplies by 6). For ``v``
+estimated from the data by a robust second-difference estimator, ``sigma`` = the clipped RMS
+of ``Delta^2 x`` over ``sqrt(6)`` (:func:`robust_noise_sigma`; for a smooth signal plus white
+noise, the second difference is dominated by the noise, whose variance it multiplies by 6). For ``v``
 and ``w`` it runs on the model's residual integrated back to m/s and rad/s
 (:func:`integrated_residual`: the measurement minus what the model predicts of its change),
 not on ``v`` and ``w`` themselves: on a vehicle flown on noisy estimates, the controller's
@@ -27,9 +27,9 @@ random walk over a few samples, which second differences at one lag hardly see; 
 variance of second differences at lags 1..8 tells the two apart (:func:`rate_noise`).
 White part and walk are carried through the exact linear filter (difference, divide by
 ``dt``, Savitzky-Golay) to give the noise floor of each residual component: "the model
-fails" means a residual beyond that floor. The pixel residual's floor is likewise estimated on the residual itself (its
-noise comes from the logged pose as much as from the pixels); the corner accelerations'
-floor from the corners' own noise through the Savitzky-Golay second derivative. Both are
+fails" means a residual beyond that floor. The pixel residual's floor is likewise estimated
+on the residual itself (its noise comes from the logged pose as much as from the pixels);
+the corner accelerations' floor from the corners' own noise through the Savitzky-Golay second derivative. Both are
 estimated again (:func:`refine_floors`) on the residual of the model a first diagnosis
 found, with second differences at one sample and at 1 s (:func:`level_noise_sigma`): a pose
 error correlated over ~0.5 s (an EKF's) hardly shows at one sample (there it read 1.45
@@ -76,7 +76,8 @@ UNSMOOTHED = ("pixel", "pixel_accel")
 
 __all__ = ["RESOLUTION", "UNSMOOTHED", "LogData", "prepare", "smoothing_window",
            "robust_noise_sigma", "smooth", "height_over_surface_m", "smoothed_rate_floor",
-           "rate_noise", "level_noise_sigma", "integrated_residual", "refine_floors", "heldout_floor", "channel_floor", "error_beyond_noise"]
+           "rate_noise", "level_noise_sigma", "integrated_residual", "refine_floors",
+           "heldout_floor", "channel_floor", "error_beyond_noise"]
 
 
 @dataclass
@@ -145,6 +146,11 @@ def _clipped_var(d: np.ndarray) -> np.ndarray:
     return np.where(s0 > 0, v, 0.0)
 
 
+def _second_difference(x: np.ndarray, lag: int) -> np.ndarray:
+    """``x_{k+2 lag} - 2 x_{k+lag} + x_k`` along the first axis (NaN where a sample is)."""
+    return x[2 * lag:] - 2.0 * x[lag:-lag] + x[:-2 * lag]
+
+
 def robust_noise_sigma(x: np.ndarray) -> np.ndarray:
     """White-noise standard deviation of each column of ``x`` from its second differences.
 
@@ -157,7 +163,7 @@ def robust_noise_sigma(x: np.ndarray) -> np.ndarray:
     estimate 5.3 % against 7.5 % from 300 samples).
     """
     x = np.asarray(x, dtype=float)
-    return np.sqrt(_clipped_var(np.diff(x, n=2, axis=0))) / np.sqrt(6.0)
+    return np.sqrt(_clipped_var(_second_difference(x, 1))) / np.sqrt(6.0)
 
 
 #: lags [samples] of the second differences that tell white noise from a random walk
@@ -184,7 +190,7 @@ def rate_noise(x: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     """
     x = np.asarray(x, dtype=float)
     x2 = x.reshape(len(x), -1)
-    V = np.array([_clipped_var(x2[2 * L:] - 2 * x2[L:-L] + x2[:-2 * L]) if len(x2) > 2 * L
+    V = np.array([_clipped_var(_second_difference(x2, L)) if len(x2) > 2 * L
                   else np.full(x2.shape[1], np.nan) for L in WALK_LAGS])      # (lags, cols)
     s_w = np.sqrt(V[0] / 6.0)
     q = np.zeros(x2.shape[1])
@@ -219,7 +225,7 @@ def level_noise_sigma(x: np.ndarray, dt_s: float) -> np.ndarray:
     L = max(int(round(LEVEL_LAG_S / dt_s)), 1)
     if len(x2) <= 2 * L:
         return s_w.reshape(x.shape[1:])
-    d = x2[2 * L:] - 2 * x2[L:-L] + x2[:-2 * L]
+    d = _second_difference(x2, L)
     if np.sum(np.all(np.isfinite(d), axis=1)) < 30:
         return s_w.reshape(x.shape[1:])
     s_long = np.sqrt(_clipped_var(d) / 6.0)
@@ -266,21 +272,19 @@ def _corner_floor(corners: np.ndarray, window: int, dt_s: float) -> np.ndarray:
     return np.tile(np.nan_to_num(s_c, nan=1.0), 4) * float(np.sqrt(np.sum(h2 ** 2)))
 
 
-def _channel_floors(src: dict[str, np.ndarray], dt_s: float, window: int,
-                    correlated: bool = True) -> dict[str, np.ndarray]:
-    """The floor of each channel from its noise series (see :class:`LogData.noise_src`);
-    ``correlated``: the image channels' floors also see noise correlated over ~0.5 s
-    (:func:`level_noise_sigma` on their residuals: only on the residual of a model that
-    already holds the effects found, whose slow signal would otherwise read as noise)."""
+def _channel_floors(src: dict[str, np.ndarray], dt_s: float, window: int
+                    ) -> dict[str, np.ndarray]:
+    """The floor of each channel from its noise series (see :class:`LogData.noise_src`); the
+    image channels' floors also see noise correlated over ~0.5 s (:func:`level_noise_sigma`
+    on their residuals; :func:`prepare`'s first estimate does not: on the base model's
+    residual a camera effect's slow signal would read as noise)."""
     out = {}
     for c in ("accel_world", "alpha_body"):
         if c in src:
             out[c] = smoothed_rate_floor(src[c], dt_s, window)
     if "pixel" in src:
         r = src["pixel"]
-        est = level_noise_sigma if correlated else \
-            (lambda x, _dt: robust_noise_sigma(x[np.all(np.isfinite(x), axis=1)]))
-        out["pixel"] = np.nan_to_num(est(r, dt_s)
+        out["pixel"] = np.nan_to_num(level_noise_sigma(r, dt_s)
                                      if np.sum(np.all(np.isfinite(r), axis=1)) > 10
                                      else np.full(2, np.nan), nan=1.0)
     if "pixel_accel" in src:
@@ -288,10 +292,24 @@ def _channel_floors(src: dict[str, np.ndarray], dt_s: float, window: int,
         if len(c_ok) > 10:      # else: too few visible rows to estimate (caller falls back)
             out["pixel_accel"] = _corner_floor(c_ok, window, dt_s)
             r = src.get("pixel_accel_residual")
-            if correlated and r is not None and np.sum(np.all(np.isfinite(r), axis=1)) > 10:
+            if r is not None and np.sum(np.all(np.isfinite(r), axis=1)) > 10:
                 out["pixel_accel"] = np.fmax(out["pixel_accel"], level_noise_sigma(r, dt_s))
     return {c: np.maximum(np.nan_to_num(f, nan=RESOLUTION[c]), RESOLUTION[c])
             for c, f in out.items()}
+
+
+def _residual_noise_src(ld: LogData, model) -> dict[str, np.ndarray]:
+    """The noise series of ``model``'s residual (see :class:`LogData.noise_src`): the
+    translational and rotational :func:`integrated_residual`, the marker-centre pixel and the
+    corner-acceleration residuals, for the channels the log and the model both have."""
+    pred = model.predict(ld.sig)
+    out = {c: integrated_residual(ld.meas[c], pred[c], ld.sig.dt)
+           for c in ("accel_world", "alpha_body") if c in pred}
+    if "pixel" in ld.meas and "pixel" in pred:
+        out["pixel"] = ld.meas["pixel"] - pred["pixel"]
+    if "pixel_accel" in ld.meas and "pixel_accel" in pred:
+        out["pixel_accel_residual"] = ld.meas["pixel_accel"] - pred["pixel_accel"]
+    return out
 
 
 def heldout_floor(ld: LogData, split: int, models=()) -> dict[str, np.ndarray]:
@@ -311,16 +329,12 @@ def heldout_floor(ld: LogData, split: int, models=()) -> dict[str, np.ndarray]:
     src = {c: x[split:] for c, x in ld.noise_src.items()}
     fl = _channel_floors(src, dt_s, ld.window)
     for m in models:
-        pred = m.predict(ld.sig)
-        alt = {c: integrated_residual(ld.meas[c], pred[c], ld.sig.dt)[split:]
-               for c in ("accel_world", "alpha_body") if c in fl and c in pred}
-        if "pixel" in fl and "pixel" in pred and "pixel" in ld.meas:
-            alt["pixel"] = (ld.meas["pixel"] - pred["pixel"])[split:]
-        if "pixel_accel" in fl and "pixel_accel" in pred and "pixel_accel" in src:
-            alt["pixel_accel"] = src["pixel_accel"]
-            alt["pixel_accel_residual"] = (ld.meas["pixel_accel"] - pred["pixel_accel"])[split:]
+        alt = {c: x[split:] for c, x in _residual_noise_src(ld, m).items()}
+        if "pixel_accel_residual" in alt and "pixel_accel" in src:
+            alt["pixel_accel"] = src["pixel_accel"]       # the corners: the same for any model
         for c, f in _channel_floors(alt, dt_s, ld.window).items():
-            fl[c] = np.minimum(fl[c], f)
+            if c in fl:
+                fl[c] = np.minimum(fl[c], f)
     return {c: fl.get(c, ld.floor[c]) for c in ld.floor}
 
 
@@ -331,17 +345,8 @@ def refine_floors(ld: LogData, model) -> LogData:
     noise (:func:`level_noise_sigma`, which a first pass cannot use: on the base model's
     residual a camera effect's slow signal would read as noise). Same resolution limits."""
     from dataclasses import replace
-    pred = model.predict(ld.sig)
-    dt_s = float(np.median(ld.sig.dt))
-    src = dict(ld.noise_src or {})
-    for c in ("accel_world", "alpha_body"):
-        if c in pred:
-            src[c] = integrated_residual(ld.meas[c], pred[c], ld.sig.dt)
-    if "pixel" in ld.meas and "pixel" in pred:
-        src["pixel"] = ld.meas["pixel"] - pred["pixel"]
-    if "pixel_accel" in ld.meas and "pixel_accel" in pred:
-        src["pixel_accel_residual"] = ld.meas["pixel_accel"] - pred["pixel_accel"]
-    fl = _channel_floors(src, dt_s, ld.window, correlated=True)
+    src = {**(ld.noise_src or {}), **_residual_noise_src(ld, model)}
+    fl = _channel_floors(src, float(np.median(ld.sig.dt)), ld.window)
     return replace(ld, floor={c: fl.get(c, f) for c, f in ld.floor.items()}, noise_src=src)
 
 

@@ -361,10 +361,9 @@ def _sse(D: _Design, names, fit_rows, eval_rows) -> float:
     return float(np.sum(r ** 2))
 
 
-def _block_sse(D: _Design, names, train: np.ndarray, blocks: list[np.ndarray]
-               ) -> np.ndarray:
-    """Cross-validated SSE of each block (fit on the other blocks)."""
-    return np.array([_sse(D, names, train & ~b, train & b) for b in blocks])
+def _per_block(x: np.ndarray, train: np.ndarray, blocks: list[np.ndarray]) -> np.ndarray:
+    """The sum of ``x`` over the training rows of each block."""
+    return np.array([np.sum(x[train & b]) for b in blocks])
 
 
 def _cv_rows(D: _Design, names, train: np.ndarray, blocks: list[np.ndarray]) -> np.ndarray:
@@ -390,7 +389,7 @@ def _power_per_sample(x2: np.ndarray, rows: np.ndarray, chan: np.ndarray) -> flo
 
 
 def _cv_sse(D: _Design, names, train: np.ndarray, blocks: list[np.ndarray]) -> float:
-    return float(np.sum(_block_sse(D, names, train, blocks)))
+    return sum(_sse(D, names, train & ~b, train & b) for b in blocks)
 
 
 def _parabolic_min(x: np.ndarray, f: np.ndarray) -> float:
@@ -588,7 +587,7 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
     gains: dict[str, float] = {}
     rivals: dict[str, list[tuple[str, float]]] = {}
     cur = _cv_sse(D, [], train, blocks)
-    cur_blocks = _block_sse(D, [], train, blocks)
+    r_cur = _cv_rows(D, [], train, blocks)        # cross-validated residual of ``selected``
     unvalidated: dict[str, tuple[str, str]] = {}   # effect -> (status, message)
     while True:
         cand = {}
@@ -605,17 +604,17 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
         g = cand[best]
         if best in D.grid:
             _profile(D, best, selected + [best], train, blocks)
-        r_cur = _cv_rows(D, selected, train, blocks)
+        r_new = _cv_rows(D, selected + [best], train, blocks)
+        gain_rows = r_cur ** 2 - r_new ** 2          # what adding it removes, row by row
         touch_rows = train & D.touched[best]
-        gain_ps = _power_per_sample(r_cur ** 2 - _cv_rows(D, selected + [best], train, blocks)
-                                    ** 2, touch_rows, D.chan)
+        gain_ps = _power_per_sample(gain_rows, touch_rows, D.chan)
         if g / max(cur, 1e-300) < min_share or gain_ps < min_floor:
             break
         # validated across the flight: the effect must act in, and lower the error of, at
         # least MIN_BLOCKS of the cross-validation blocks (a gain from one pass of the marker
         # through the image, or from one glitch, is not an effect of the vehicle)
         acts = np.array([bool(np.any(train & b & D.touched[best])) for b in blocks])
-        better = (cur_blocks - _block_sse(D, selected + [best], train, blocks)) > 0
+        better = _per_block(gain_rows, train, blocks) > 0
         if acts.sum() < MIN_BLOCKS:
             unvalidated[best] = ("cannot tell", (
                 f"the data cannot tell: it acts in only {int(acts.sum())} of the "
@@ -635,10 +634,9 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
             if r == best or gr < ambiguity_ratio * g:
                 continue
             r_riv = _cv_rows(D, selected + [r], train, blocks)
-            beyond = (cur - gr) - _cv_sse(D, selected + [r, best], train, blocks)
-            beyond_ps = _power_per_sample(
-                r_riv ** 2 - _cv_rows(D, selected + [r, best], train, blocks) ** 2,
-                touch_rows, D.chan)
+            r_both = _cv_rows(D, selected + [r, best], train, blocks)
+            beyond = (cur - gr) - float(np.sum(r_both[train] ** 2))
+            beyond_ps = _power_per_sample(r_riv ** 2 - r_both ** 2, touch_rows, D.chan)
             if beyond / max(cur - gr, 1e-300) < min_share or beyond_ps < min_floor:
                 rv.append((r, gr / g))
         selected.append(best)
@@ -647,7 +645,8 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
         cur -= g
         if best in D.grid:      # keep the value found beside what is selected
             _profile(D, best, selected, train, blocks)
-        cur_blocks = _block_sse(D, selected, train, blocks)
+            r_new = _cv_rows(D, selected, train, blocks)
+        r_cur = r_new
     # profile parameters searched once more beside everything selected
     for nm in selected:
         if nm in D.grid:

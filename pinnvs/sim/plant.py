@@ -36,7 +36,7 @@ from __future__ import annotations
 import math
 import numbers
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -167,8 +167,7 @@ class EstimatorNoise:
         """:meth:`typical`'s magnitudes with position, velocity and attitude errors wandering
         with a correlation time of 0.5 s (our assumption: an EKF aided at 5-10 Hz with a
         filter time constant of a few updates; not from the paper)."""
-        return cls(sigma_p_m=0.02, sigma_v_mps=0.02, sigma_att_rad=0.005,
-                   sigma_w_radps=0.005, sigma_range_m=0.02, correlation_s=0.5)
+        return replace(cls.typical(), correlation_s=0.5)
 
     @property
     def active(self) -> bool:

@@ -53,6 +53,17 @@ LOG_COLUMNS = ("t", "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx
 
 #: the log's target columns (the AGV's report): marker centre [m] and velocity [m/s]
 _TARGET_IDX = [LOG_COLUMNS.index(c) for c in ("tx", "ty", "tz", "tvx", "tvy")]
+#: the state-estimate columns ``x .. wz`` and the range ``depth``, which ``truth=True`` keeps
+#: exact: the order of a truth row
+_STATE_IDX = list(range(LOG_COLUMNS.index("x"), LOG_COLUMNS.index("wz") + 1)) \
+    + [LOG_COLUMNS.index("depth")]
+
+
+def _log_frame(arr: np.ndarray) -> pd.DataFrame:
+    """The log's table from its rows (one array: faster than from lists)."""
+    df = pd.DataFrame(arr, columns=list(LOG_COLUMNS))
+    df["visible"] = df["visible"].astype(np.int8)
+    return df
 
 
 def resolve_effects(effects, rng: np.random.Generator | None = None) -> list[Effect]:
@@ -308,15 +319,13 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
     arr_true = None
     if truth:
         arr_true = arr.copy()
-        st = np.array(truth_rows, dtype=float).reshape(-1, 14)[:len(arr)]
-        arr_true[:, 1:14] = st[:, :13]
-        arr_true[:, LOG_COLUMNS.index("depth")] = st[:, 13]
+        arr_true[:, _STATE_IDX] = np.array(truth_rows, dtype=float).reshape(
+            -1, len(_STATE_IDX))[:len(arr)]
     if target_noise is not None and target_noise.active:
         # what the AGV reports over its radio: its odometry's errors on the target columns
         # only (after the flight: nothing in the loop reads them, so the flight is the same)
         arr[:, _TARGET_IDX] += target_noise.errors(arr[:, 0], target_odometry_rng(seed))
-    df = pd.DataFrame(arr, columns=list(LOG_COLUMNS))   # one array: faster than from lists
-    df["visible"] = df["visible"].astype(np.int8)
+    df = _log_frame(arr)
     cp = params.camera
     meta = {
         "mass": params.mass_kg, "inertia": list(params.inertia_kgm2), "g": params.g_mps2,
@@ -336,9 +345,7 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
     }
     log = FlightLog(df, meta)
     if arr_true is not None:
-        dft = pd.DataFrame(arr_true, columns=list(LOG_COLUMNS))
-        dft["visible"] = dft["visible"].astype(np.int8)
-        log.truth = FlightLog(dft, dict(meta))  # type: ignore[attr-defined]
+        log.truth = FlightLog(_log_frame(arr_true), dict(meta))  # type: ignore[attr-defined]
     if keep_images:
         log.images = images  # type: ignore[attr-defined]
     return log
