@@ -38,8 +38,11 @@ $(STAMP): environment.lock pyproject.toml
 
 setup: $(STAMP)
 
+# pip-tools lives in its own scratch venv so that it never enters the project's environment.
 lock:
-	$(PYTHON) -m piptools compile --extra dev --strip-extras --no-emit-index-url \
+	@test -x build/lockenv/bin/python || $(PYTHON) -m venv build/lockenv
+	build/lockenv/bin/python -m pip install --quiet pip-tools $(PIPQ)
+	build/lockenv/bin/python -m piptools compile --extra dev --strip-extras --no-emit-index-url \
 	    --no-emit-find-links --allow-unsafe -o environment.lock pyproject.toml
 
 # jupyter-cache hashes only the cell source, so the book's cache key also holds a hash
