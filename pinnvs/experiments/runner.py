@@ -1,0 +1,209 @@
+"""Spec -> model -> flight -> metrics, cached in a :class:`~pinnvs.experiments.store.ResultStore`.
+
+:func:`compute` does the work for one :class:`~pinnvs.experiments.spec.ExperimentSpec`:
+
+1. **the model**: ``nominal`` needs nothing learned; a learned model (``pinn``, ``knode``,
+   ``gp``, ``datadriven``) comes from ``pinnvs.learn.experiment_model(name, *, epsilon,
+   n_total, gazebo_fraction, seed, quick)``, which trains it on the data set the spec names
+   (or loads it from its own cache) and returns a :class:`pinnvs.learn.DiscreteModel`;
+2. **the controller**: ``pid`` is the image PID (:class:`pinnvs.control.pid.ImagePID`, it uses
+   no model); ``nmpc`` comes from ``pinnvs.control.mpc.experiment_controller(model, *,
+   altitude_m, quick)``, a :class:`~pinnvs.control.base.Controller` on that model (for the
+   nominal model it is given :class:`pinnvs.learn.NominalADVSModel`). Both are imported only
+   when a spec needs them: while a module or function is missing, :class:`NotAvailable` says
+   which;
+3. **the flight**: :func:`pinnvs.sim.runner.fly` with the spec's path, effects (the preset
+   drawn from the seed, plus ``camera_focal:scale=focal_scale``), estimator noise and camera,
+   with ``truth=True``: the controller sees the estimate, the metric is judged on the
+   simulator's exact position (``log.truth``);
+4. **the metrics**: the DTW per sample and the RMS tracking error
+   (:mod:`pinnvs.experiments.metrics`), the flight's status, the fraction of samples with the
+   marker in view, and the controller's fallback count where it reports one (an attribute
+   ``n_fallbacks`` or the sidecar's ``fallbacks``).
+
+:func:`run_spec` adds the cache and the %DTW: it looks the spec up in the store, computes and
+stores it if absent, does the same for its reference run
+(:meth:`~pinnvs.experiments.spec.ExperimentSpec.reference_spec`), and returns an
+:class:`Outcome` with ``percent_dtw = 100 d / d_ref``.
+"""
+from __future__ import annotations
+
+import importlib
+import math
+import os
+import socket
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .metrics import DEFAULT_DTW, rms_tracking_error, track_dtw
+from .spec import LEARNED_MODELS, ExperimentSpec
+from .store import TRACK_COLUMNS, ResultStore
+
+__all__ = ["NotAvailable", "Outcome", "availability", "resolve_model", "resolve_controller",
+           "fly_spec", "compute", "run_spec", "LEARN_HOOK", "NMPC_HOOK"]
+
+#: ``module:function`` a learned model comes from
+LEARN_HOOK = ("pinnvs.learn", "experiment_model")
+#: ``module:function`` the NMPC comes from
+NMPC_HOOK = ("pinnvs.control.mpc", "experiment_controller")
+
+
+class NotAvailable(RuntimeError):
+    """A spec needs a part of the package this build does not have yet (named in the message)."""
+
+
+def _hook(module: str, name: str, needed_for: str):
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name and module.startswith(exc.name):
+            raise NotAvailable(f"{needed_for} needs the module {module}, which this build "
+                               f"does not have yet") from None
+        raise
+    fn = getattr(mod, name, None)
+    if fn is None:
+        raise NotAvailable(f"{needed_for} needs {module}.{name}(), which this build does not "
+                           f"have yet")
+    return fn
+
+
+def availability(spec: ExperimentSpec) -> str | None:
+    """``None`` when ``spec`` can run in this build, else the reason it cannot (one sentence)."""
+    try:
+        if spec.model in LEARNED_MODELS:
+            _hook(*LEARN_HOOK, needed_for=f"the {spec.model} model")
+        if spec.controller == "nmpc":
+            _hook(*NMPC_HOOK, needed_for="the NMPC")
+            if spec.model == "nominal":
+                _hook("pinnvs.learn", "NominalADVSModel", needed_for="the nominal NMPC")
+    except NotAvailable as exc:
+        return str(exc)
+    return None
+
+
+def resolve_model(spec: ExperimentSpec):
+    """The spec's model: ``None`` for the PID, the nominal ADVS model, or a learned one."""
+    if spec.controller == "pid":
+        return None
+    if spec.model == "nominal":
+        return _hook("pinnvs.learn", "NominalADVSModel", needed_for="the nominal NMPC")()
+    fn = _hook(*LEARN_HOOK, needed_for=f"the {spec.model} model")
+    return fn(spec.model, epsilon=spec.epsilon, n_total=spec.n_total,
+              gazebo_fraction=spec.gazebo_fraction, seed=spec.seed, quick=spec.quick)
+
+
+def resolve_controller(spec: ExperimentSpec, model=None):
+    """``"pid"`` or the NMPC controller object on ``model``."""
+    if spec.controller == "pid":
+        return "pid"
+    fn = _hook(*NMPC_HOOK, needed_for="the NMPC")
+    return fn(model, altitude_m=spec.altitude_m, quick=spec.quick)
+
+
+def _estimator(name: str):
+    from ..sim.plant import EstimatorNoise
+    return {"perfect": None, "typical": EstimatorNoise.typical(),
+            "ekf_like": EstimatorNoise.ekf_like()}[name]
+
+
+def flight_effects(spec: ExperimentSpec) -> list[str]:
+    """The ``effects`` argument of :func:`~pinnvs.sim.runner.fly` for a spec."""
+    fx = [] if spec.effects == "none" else [spec.effects]
+    if spec.focal_scale != 1.0:
+        fx.append(f"camera_focal:scale={spec.focal_scale!r}")
+    return fx
+
+
+def fly_spec(spec: ExperimentSpec, controller="pid", progress: bool = False):
+    """Fly the spec's flight with ``controller`` (a name or object); ``truth=True`` log."""
+    from ..sim.runner import fly
+
+    return fly(spec.trajectory, radius_m=spec.radius_m, speed_mps=spec.speed_mps,
+               altitude_m=spec.altitude_m, duration_s=spec.duration_s, controller=controller,
+               camera=spec.camera, effects=flight_effects(spec), seed=spec.seed,
+               estimator_noise=_estimator(spec.estimator), truth=True, progress=progress)
+
+
+def compute(spec: ExperimentSpec, progress: bool = False):
+    """Model, flight and metrics of one spec, without the cache.
+
+    Returns:
+        ``(result, track, info)``: ``result`` the metrics (a dict of floats, ints and
+        strings; the same for the same spec and code), ``track`` the flown track (the
+        store's :data:`~pinnvs.experiments.store.TRACK_COLUMNS`, exact positions), ``info``
+        the wall time and where it ran (not part of the result).
+    Raises:
+        NotAvailable: the spec's model or controller is not in this build.
+    """
+    t0 = time.perf_counter()
+    model = resolve_model(spec)
+    ctrl = resolve_controller(spec, model)
+    t_model = time.perf_counter() - t0
+    log = fly_spec(spec, ctrl, progress=progress)
+    judged = log.truth   # the exact state: for judging only (the controller saw the estimate)
+    fallbacks = getattr(ctrl, "n_fallbacks", None)
+    if fallbacks is None:
+        fallbacks = log.meta.get("fallbacks")
+    result: dict[str, Any] = {
+        "dtw_m": track_dtw(judged, DEFAULT_DTW),
+        "rms_m": rms_tracking_error(judged, DEFAULT_DTW),
+        "status": str(log.meta.get("status", "ok")),
+        "n_samples": len(log),
+        "visible_fraction": float(np.mean(log.col("visible"))),
+        "n_fallbacks": None if fallbacks is None else int(fallbacks),
+    }
+    info = {"wall_s": time.perf_counter() - t0, "model_s": t_model,
+            "host": socket.gethostname(), "pid": os.getpid()}
+    return result, judged.data.loc[:, list(TRACK_COLUMNS)].copy(), info
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """A spec's metrics with its %DTW against its reference run.
+
+    Attributes:
+        spec: the spec.
+        dtw_m: DTW per sample [m] (:func:`~pinnvs.experiments.metrics.track_dtw`).
+        rms_m: RMS tracking error [m].
+        percent_dtw: ``100 dtw_m / reference_dtw_m`` [%].
+        reference_dtw_m: the reference run's DTW per sample [m].
+        status: the flight's status (``ok``, ``diverged``).
+        n_fallbacks: the controller's fallback count (``None``: it reports none).
+        visible_fraction: share of samples with the marker in view.
+        cached: True when read from the store (nothing computed).
+    """
+
+    spec: ExperimentSpec
+    dtw_m: float
+    rms_m: float
+    percent_dtw: float
+    reference_dtw_m: float
+    status: str
+    n_fallbacks: int | None
+    visible_fraction: float
+    cached: bool
+
+
+def _entry(spec: ExperimentSpec, store: ResultStore, progress: bool) -> tuple[dict, bool]:
+    got = store.get(spec)
+    if got is not None:
+        return got.result, True
+    result, track, info = compute(spec, progress=progress)
+    store.put(spec, result, track, info)
+    return result, False
+
+
+def run_spec(spec: ExperimentSpec, store: ResultStore | None = None,
+             progress: bool = False) -> Outcome:
+    """The spec's :class:`Outcome`, from the store or computed and stored (with its reference)."""
+    store = store if store is not None else ResultStore()
+    result, cached = _entry(spec, store, progress)
+    ref = spec.reference_spec()
+    ref_result = result if ref == spec else _entry(ref, store, progress)[0]
+    d, d_ref = float(result["dtw_m"]), float(ref_result["dtw_m"])
+    pct = 100.0 * d / d_ref if (d_ref > 0 and math.isfinite(d_ref)) else math.nan
+    return Outcome(spec, d, float(result["rms_m"]), pct, d_ref, result["status"],
+                   result["n_fallbacks"], float(result["visible_fraction"]), cached)

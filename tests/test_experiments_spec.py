@@ -1,0 +1,120 @@
+"""Experiment specs, the result store and the runner (short PID flights)."""
+from __future__ import annotations
+
+import json
+import math
+
+import pandas as pd
+import pytest
+
+from pinnvs.experiments.runner import NotAvailable, availability, compute, run_spec, resolve_model
+from pinnvs.experiments.spec import ExperimentSpec, SpecError
+from pinnvs.experiments.store import ResultStore
+
+TINY = dict(duration_s=3.0, camera="projected")
+
+
+def test_spec_is_hashable_and_its_key_is_stable():
+    a = ExperimentSpec(trajectory="circle", radius_m=2, speed_mps=1)
+    b = ExperimentSpec(trajectory="circle", radius_m=2.0, speed_mps=1.0)
+    assert a == b and hash(a) == hash(b) and len({a, b}) == 1
+    assert a.key("c0") == b.key("c0")
+    assert a.key("c0") != a.key("c1")                       # the code is part of the key
+    assert a.key("c0") != a.replace(seed=1).key("c0")
+    assert ExperimentSpec.from_dict(json.loads(a.canonical_json())) == a
+    # the data-set fields mean nothing for the nominal model: one canonical value
+    assert ExperimentSpec(epsilon=0.5) == ExperimentSpec()
+    s = ExperimentSpec(controller="nmpc", model="pinn", epsilon=0.5, reference="nmpc")
+    assert s.epsilon == 0.5 and s.reference_spec() == ExperimentSpec(controller="nmpc",
+                                                                     reference="nmpc")
+    assert s.reference_spec().is_reference and not s.is_reference
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(trajectory="spiral"), "trajectory must be one of circle"),
+    (dict(speed_mps=0.0), r"speed_mps \[m/s\] must be > 0"),
+    (dict(radius_m=-1.0), r"radius_m \[m\] must be > 0"),
+    (dict(duration_s=math.nan), "duration_s must be a finite number"),
+    (dict(controller="nmpc", model="pinn", epsilon=0.0), r"epsilon .* must be in \(0, 1\]"),
+    (dict(controller="nmpc", model="pinn", epsilon=1.5), r"epsilon .* must be in \(0, 1\]"),
+    (dict(controller="nmpc", model="pinn", n_total=1), "n_total"),
+    (dict(controller="pid", model="pinn"), "must be 'nominal' with the PID"),
+    (dict(model="resnet"), "model must be one of"),
+    (dict(effects="storm"), "effects must be one of none"),
+    (dict(focal_scale=0.0), "focal_scale"),
+    (dict(seed=-1), "seed must be an integer"),
+    (dict(controller="lqr"), "controller must be one of pid, nmpc"),
+])
+def test_invalid_specs_are_named(kw, match):
+    with pytest.raises(SpecError, match=match):
+        ExperimentSpec(**kw)
+
+
+def test_unknown_fields_are_refused():
+    with pytest.raises(SpecError, match="unknown field.*wind"):
+        ExperimentSpec.from_dict({"wind": 3})
+
+
+def test_store_round_trip_is_exact_and_atomic(tmp_path):
+    store = ResultStore(tmp_path, code="c0")
+    spec = ExperimentSpec(seed=3)
+    result = {"dtw_m": 0.1 + 0.2, "rms_m": math.inf, "status": "ok", "n_fallbacks": None}
+    track = pd.DataFrame({c: [0.1, 1 / 3, 2e-17] for c in ("t", "x", "y", "z", "tx", "ty")})
+    track["visible"] = [1, 0, 1]
+    assert spec not in store
+    got = store.put(spec, result, track, {"wall_s": 1.0})
+    assert spec in store and got.result == result
+    back = store.get(spec, track=True)
+    assert back.result["dtw_m"] == 0.1 + 0.2 and back.result["rms_m"] == math.inf
+    pd.testing.assert_frame_equal(back.track, track, check_exact=True)
+    # nothing but the two files, no temporaries left behind
+    assert sorted(p.suffix for p in tmp_path.rglob("*") if p.is_file()) == [".json", ".parquet"]
+    # another code hash does not see the entry
+    assert spec not in ResultStore(tmp_path, code="c1")
+    with pytest.raises(ValueError, match="lacks the column"):
+        store.put(spec.replace(seed=4), result, track.drop(columns=["tx"]))
+    assert spec.replace(seed=4) not in store          # a failed write leaves no entry
+
+
+def test_a_failed_write_keeps_the_old_entry(tmp_path, monkeypatch):
+    store = ResultStore(tmp_path, code="c0")
+    spec = ExperimentSpec()
+    store.put(spec, {"dtw_m": 1.0})
+
+    def boom(*a, **k):
+        raise OSError("disk full")
+    monkeypatch.setattr("pinnvs.experiments.store.os.replace", boom)
+    with pytest.raises(OSError, match="disk full"):
+        store.put(spec, {"dtw_m": 2.0})
+    monkeypatch.undo()
+    assert store.get(spec).result == {"dtw_m": 1.0}
+    assert not list(tmp_path.rglob("*.tmp"))          # the temporary file is cleaned up
+
+
+def test_missing_parts_are_named_not_faked():
+    spec = ExperimentSpec(controller="nmpc", model="pinn", reference="nmpc", **TINY)
+    reason = availability(spec)
+    if reason is None:
+        pytest.skip("the learned models have landed")
+    assert "pinnvs.learn" in reason or "pinnvs.control.mpc" in reason
+    with pytest.raises(NotAvailable, match="pinnvs"):
+        resolve_model(spec) if "pinnvs.learn" in reason else compute(spec)
+
+
+def test_pid_flight_is_cached_and_its_percent_is_against_its_reference(tmp_path):
+    store = ResultStore(tmp_path)
+    spec = ExperimentSpec(trajectory="circle", seed=1, **TINY)
+    first = run_spec(spec, store)
+    assert not first.cached and first.status == "ok"
+    assert first.percent_dtw == 100.0                     # the PID is its own reference
+    assert 0.0 < first.dtw_m < first.rms_m < 1.0
+    again = run_spec(spec, store)
+    assert again.cached and again.dtw_m == first.dtw_m
+    # recomputed from scratch: bit-identical metrics and track (same seed, same code)
+    r1, t1, _ = compute(spec)
+    entry = store.get(spec, track=True)
+    assert r1 == entry.result
+    pd.testing.assert_frame_equal(t1.reset_index(drop=True), entry.track, check_exact=True)
+    # a camera 70 % off is another flight (its own PID reference), and it is flown differently
+    off = run_spec(spec.replace(focal_scale=1.7), store)
+    assert off.spec.is_reference and off.dtw_m != first.dtw_m
