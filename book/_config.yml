@@ -37,10 +37,29 @@ latex:
   latex_documents:
     targetname: pinnvs.tex
 
+# The bibliography (book/references.bib, listed on book/bibliography.md); cite with {cite:p}`key`.
+bibtex_bibfiles:
+  - references.bib
+
 sphinx:
-  extra_extensions:
-    - sphinx-mathjax-offline
   config:
+    # jupyter-book's default extensions, less sphinx_thebe: it declares `const THEBE_JS_URL`
+    # twice per page (its init runs on each env-before-read-docs, and myst-nb fires that twice:
+    # a SyntaxError in the console) and loads thebe from unpkg.com; the book has no live kernel.
+    # Plus sphinx-mathjax-offline (MathJax from _build/html) and sphinxcontrib.bibtex.
+    extensions:
+      - sphinx_togglebutton
+      - sphinx_copybutton
+      - myst_nb
+      - jupyter_book
+      - sphinx_comments
+      - sphinx_external_toc
+      - sphinx.ext.intersphinx
+      - sphinx_design
+      - sphinx_book_theme
+      - sphinx-mathjax-offline
+      - sphinxcontrib.bibtex
+    bibtex_reference_style: author_year
     # No script from outside _build/html: MathJax comes from sphinx-mathjax-offline, and
     # myst-nb must not add require.js / jupyter-widgets from a CDN.
     nb_ipywidgets_js: {}
