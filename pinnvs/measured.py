@@ -1,0 +1,387 @@
+"""The ADVS state from what a vehicle measures: online (a controller) and over a flight log.
+
+The learned models and the NMPC see the ADVS state ``eta`` (Eq. 14, the ``4n + 8`` layout of
+:class:`pinnvs.augmented.StateLayout`) and the input ``u_bar`` (Eq. 14's
+``[u_dep, u_pos, u_i]``), but a vehicle measures neither directly. This module builds both from
+what a real vehicle has, the fields of :class:`pinnvs.control.base.Observation` (state estimate,
+camera frame with its time, range sensor) and the commanded wrench, and never from the
+simulator's truth. :class:`ADVSStateEstimator` is the one estimator; :func:`advs_states_from_log`
+runs the *same* estimator over the rows of a :class:`pinnvs.logs.FlightLog`.
+
+How each part of ``eta`` is measured (choices of ours; the paper does not say):
+
+* ``h`` [m], the height of the **camera** above the target plane (the marker's plane), from the
+  range sensor with attitude correction: the sensor at ``t_br`` (body) reads ``rho`` along
+  body ``-z``, so the camera at ``t_bc`` is ``h = rho R_zz + (R (t_bc - t_br))_z`` above the
+  point the ray hits (``R`` = ``R_world_body`` of the estimate). The ray's footprint is seen by
+  the camera at the pixel of ``X_c = R_bc^T (t_br - t_bc - rho e_z)`` (independent of the
+  attitude); when the marker is visible and that pixel lies outside the marker itself (the
+  ray may pass beside the target and read the vehicle's chassis or the ground: the white plate
+  around the marker is only 6 cm wider, and a ray just past it read 0.19 m long in a test
+  flight), or when the range is NaN
+  (no return), ``h`` comes from the marker instead: each corner's ray ``R_wc (u/f, v/f, 1)``
+  meets the plane ``h`` below the camera at ``h g_i`` with ``g_i = d_i / (-d_iz)``, and the
+  known side ``s`` gives ``h = 4 s / sum_i |g_i - g_(i+1)|`` (exact for a perfect camera and
+  attitude; scales with a focal-length error). No range and no marker: ``h`` is NaN.
+  ``h_source="marker"`` always uses the marker.
+* ``h_dot`` [m/s]: the camera's vertical velocity from the state estimate,
+  ``(v + R (w x t_bc))_z`` (no differentiation).
+* ``r`` [px]: the corners as the camera gives them (ArUco order, relative to the principal
+  point), from the latest frame; a repeated frame (same ``image_t``) holds them.
+* ``r_dot`` [px/s]: a causal difference at the camera's frame times. For a new frame at
+  ``t_k`` with the previous frame at ``t_(k-1)`` (both visible, at most ``max_frame_gap_s``
+  apart), ``d_k = (r_k - r_(k-1)) / (t_k - t_(k-1))``: with ``rate_filter_tau_s = 0`` (default)
+  ``r_dot = d_k``, the 2-point backward difference, which is exactly the mean of the true
+  ``r_dot`` over ``[t_(k-1), t_k]``: its error is ``-(dt/2) r_ddot + O(dt^2)`` (a delay of half
+  a frame). With ``tau > 0`` a first-order filter of it,
+  ``r_dot_k = r_dot_(k-1) + (1 - exp(-dt/tau)) (d_k - r_dot_(k-1))`` (started at ``d_k``).
+  A repeated frame holds ``r_dot``; after a frame without the marker the rate restarts.
+* ``phi, theta, psi`` [rad]: Z-Y-X Euler angles (:func:`pinnvs.frames.rotmat_to_euler`) of
+  the quaternion estimate; ``psi`` is unwrapped (continuous over a flight; ``unwrap_yaw``).
+* Euler rates [rad/s] from the body rates: ``eta_dot = W(phi, theta)^-1 w_body`` (the inverse
+  of :func:`pinnvs.augmented`'s ``W``, so that :func:`pinnvs.augmented.state_from_pose`
+  gives back the same body rates).
+
+A sample is **valid** when the marker is visible in its frame, the rate is defined (the
+previous frame was visible and recent) and ``h`` is finite. Invalid samples keep NaN in what
+could not be measured (``r``, ``r_dot`` when the marker is not visible; ``h`` when neither the
+range nor the marker gives it): nothing is filled silently.
+
+The input ``u_bar = [u_z, u_x, u_y, u_phi, u_theta, u_psi]`` (:func:`advs_input`): Eq. 4's
+auxiliary inputs are world-frame force components, ``[u_x, u_y, u_z] = R_wb [0, 0, u_T]`` [N]
+with the commanded collective thrust ``u_T`` and the attitude estimate at the sample; Eq. 4's
+inner-loop inputs enter as ``u_phi / J_x`` etc., so they are **body moments** [N m]: the
+commanded ``[mx, my, mz]`` (in a log: their mean over the log interval, the input the plant held
+from one row to the next). This is the input of :func:`pinnvs.augmented.advs_derivative_paper`.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .augmented import StateLayout
+from .control.base import Observation
+from .frames import R_BODY_CAM_NOMINAL, quat_to_rotmat, rotmat_to_euler
+from .params import TABLE_I, MultirotorParams
+
+__all__ = ["ADVSStateEstimator", "advs_states_from_log", "advs_input", "advs_inputs_from_log",
+           "wrench_from_advs_input", "euler_rates_from_body_rates", "marker_height_m",
+           "range_height_m", "H_SOURCES"]
+
+H_SOURCES = ("range", "marker")
+
+#: nominal mount of the camera and range sensor (body FLU) [m] (the simulator's drawing,
+#: :class:`pinnvs.sim.scene.SceneGeometry`: what a designer knows)
+_T_BODY_CAM_M = (0.0, 0.0, -0.06)
+_T_BODY_RANGE_M = (0.03, 0.0, -0.06)
+
+
+def euler_rates_from_body_rates(euler, w_body) -> np.ndarray:
+    """Z-Y-X Euler-angle rates [rad/s] from body rates [rad/s]: ``W(phi, theta)^-1 w``.
+
+    ``w = W eta_dot`` with ``W = [[1, 0, -s_theta], [0, c_phi, s_phi c_theta],
+    [0, -s_phi, c_phi c_theta]]`` (the relation :func:`pinnvs.augmented.camera_twist` uses).
+    Singular at ``theta = +-pi/2``.
+    """
+    phi, theta = float(euler[0]), float(euler[1])
+    p, q, r = (float(x) for x in w_body)
+    cf, sf, ct = math.cos(phi), math.sin(phi), math.cos(theta)
+    a = q * sf + r * cf
+    return np.array([p + a * math.tan(theta), q * cf - r * sf, a / ct])
+
+
+def range_height_m(range_m: float, R_world_body: np.ndarray, t_body_cam_m, t_body_range_m
+                   ) -> float:
+    """Height of the camera above the plane the range ray hits [m] (NaN for no return).
+
+    ``h = rho R_zz + (R (t_bc - t_br))_z``: the sensor at ``t_br`` reads ``rho`` along body -z.
+    """
+    if not math.isfinite(range_m):
+        return math.nan
+    R = R_world_body
+    d = np.asarray(t_body_cam_m, dtype=float) - np.asarray(t_body_range_m, dtype=float)
+    return float(range_m * R[2, 2] + R[2] @ d)
+
+
+def marker_height_m(uv_px: np.ndarray, R_world_cam: np.ndarray, f_px: float,
+                    marker_size_m: float) -> float:
+    """Height of the camera above the plane of a square marker of side ``marker_size_m`` [m]
+    from its four corners ``(4, 2)`` [px] (in order around the square) and the camera's
+    rotation ``R_world_cam``: ``h = 4 s / sum_i |g_i - g_(i+1)|``, ``g_i = d_i / (-d_iz)``,
+    ``d_i = R_wc (u_i / f, v_i / f, 1)``. NaN if a ray does not point down."""
+    uv = np.asarray(uv_px, dtype=float).reshape(4, 2)
+    rays = np.column_stack([uv / f_px, np.ones(4)]) @ np.asarray(R_world_cam, dtype=float).T
+    if not np.all(rays[:, 2] < 0):
+        return math.nan
+    g = rays[:, :2] / (-rays[:, 2:3])
+    per = float(np.sum(np.hypot(*(g - np.roll(g, -1, axis=0)).T)))
+    return 4.0 * marker_size_m / per if per > 0 else math.nan
+
+
+def _inside_convex(pt, poly) -> bool:
+    """True when the 2-D point lies inside the convex polygon ``(k, 2)`` (either winding)."""
+    x, y = pt
+    sgn = 0.0
+    k = len(poly)
+    for i in range(k):
+        (x0, y0), (x1, y1) = poly[i], poly[(i + 1) % k]
+        c = (x1 - x0) * (y - y0) - (y1 - y0) * (x - x0)
+        if c != 0.0:
+            if sgn == 0.0:
+                sgn = c
+            elif (c > 0) != (sgn > 0):
+                return False
+    return True
+
+
+def advs_input(thrust_N: float, moments_body_Nm, q_wb) -> np.ndarray:
+    """``u_bar = [u_z, u_x, u_y, u_phi, u_theta, u_psi]`` [N, N m] from a commanded wrench.
+
+    ``[u_x, u_y, u_z] = R_wb(q) [0, 0, u_T]`` (Eq. 4's auxiliary inputs, world frame) and the
+    body moments ``[mx, my, mz]`` (Eq. 4's inner-loop inputs); the order of
+    :data:`pinnvs.augmented.INPUT_NAMES`.
+    """
+    R = quat_to_rotmat(np.asarray(q_wb, dtype=float))
+    F = R[:, 2] * float(thrust_N)
+    m = np.asarray(moments_body_Nm, dtype=float).reshape(3)
+    return np.array([F[2], F[0], F[1], m[0], m[1], m[2]])
+
+
+def wrench_from_advs_input(u_bar, q_wb) -> tuple[float, np.ndarray]:
+    """The inverse for a controller: thrust [N] along the *current* body z (the projection of
+    the force ``[u_x, u_y, u_z]`` on ``R e_z``, clipped at 0) and body moments (3,) [N m]."""
+    u = np.asarray(u_bar, dtype=float).reshape(6)
+    R = quat_to_rotmat(np.asarray(q_wb, dtype=float))
+    F = np.array([u[1], u[2], u[0]])
+    return max(0.0, float(F @ R[:, 2])), u[3:6].copy()
+
+
+class ADVSStateEstimator:
+    """The ADVS state ``eta`` (4n + 8) from :class:`~pinnvs.control.base.Observation`\\ s, causal.
+
+    Call :meth:`reset` at the start of a flight and :meth:`update` once per outer-loop tick
+    (see the module docstring for every choice). After each update, :attr:`valid` says whether
+    the sample is complete and :attr:`h_source` which sensor gave ``h``.
+
+    Args:
+        n_points: image points n (the marker's first n corners; at most 4).
+        f_px: the nominal focal length [px] (default: ``params.camera``).
+        params: the nominal vehicle and camera (Table I).
+        marker_size_m: marker side [m] (default ``params.camera.marker_size_m``).
+        R_body_cam: camera -> body rotation (nominal mount).
+        t_body_cam_m: camera position in the body frame [m]; ``None``: the observation's
+            ``t_body_cam_m`` (the mount's drawing, which the runner passes).
+        t_body_range_m: range sensor position in the body frame [m].
+        target_side_m: side of the square around the marker's centre, on the target plane,
+            inside which the range ray's footprint counts as on the target [m] (default: the
+            marker itself).
+        h_source: ``"range"`` (range sensor, marker where the ray misses the target) or
+            ``"marker"``.
+        rate_filter_tau_s: time constant of the pixel-rate filter [s] (0: 2-point difference).
+        max_frame_gap_s: longest gap between two frames that still gives a rate [s].
+        unwrap_yaw: keep ``psi`` continuous over the flight.
+    """
+
+    def __init__(self, n_points: int = 4, f_px: float | None = None,
+                 params: MultirotorParams = TABLE_I, marker_size_m: float | None = None,
+                 R_body_cam=R_BODY_CAM_NOMINAL, t_body_cam_m=None,
+                 t_body_range_m=_T_BODY_RANGE_M, target_side_m: float | None = None,
+                 h_source: str = "range", rate_filter_tau_s: float = 0.0,
+                 max_frame_gap_s: float = 0.1, unwrap_yaw: bool = True):
+        if not 1 <= int(n_points) <= 4:
+            raise ValueError(f"n_points must be 1..4 (the marker's corners), got {n_points!r}")
+        if h_source not in H_SOURCES:
+            raise ValueError(f"h_source must be one of {H_SOURCES}, got {h_source!r}")
+        if not rate_filter_tau_s >= 0:
+            raise ValueError(f"rate_filter_tau_s [s] must be >= 0, got {rate_filter_tau_s!r}")
+        if not max_frame_gap_s > 0:
+            raise ValueError(f"max_frame_gap_s [s] must be > 0, got {max_frame_gap_s!r}")
+        self.layout = StateLayout(int(n_points))
+        self.params = params
+        self.f_px = float(params.camera.f_px if f_px is None else f_px)
+        if not self.f_px > 0:
+            raise ValueError(f"f_px [px] must be > 0, got {f_px!r}")
+        self.marker_size_m = float(params.camera.marker_size_m if marker_size_m is None
+                                   else marker_size_m)
+        self.R_body_cam = np.asarray(R_body_cam, dtype=float).reshape(3, 3)
+        self.t_body_cam_m = None if t_body_cam_m is None else np.asarray(t_body_cam_m, float)
+        self.t_body_range_m = np.asarray(t_body_range_m, dtype=float).reshape(3)
+        self.target_side_m = float(self.marker_size_m if target_side_m is None
+                                   else target_side_m)
+        self.h_source_mode = h_source
+        self.rate_filter_tau_s = float(rate_filter_tau_s)
+        self.max_frame_gap_s = float(max_frame_gap_s)
+        self.unwrap_yaw = bool(unwrap_yaw)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the previous frames and the yaw history (a new flight)."""
+        self._image_t: float | None = None   # time of the latest frame seen
+        self._uv: np.ndarray | None = None   # its corners (4, 2), None when not visible
+        self._r: np.ndarray | None = None    # its first n corners, flat (2n,)
+        self._r_dot: np.ndarray | None = None
+        self._psi_prev: float | None = None
+        self.valid = False
+        self.h_source = "none"
+        self.image_age_s = math.nan
+
+    def _new_frame(self, image_t: float, uv: np.ndarray, visible: bool) -> None:
+        n = self.layout.n_points
+        uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+        seen = bool(visible) and uv.shape[0] >= 4 and bool(np.all(np.isfinite(uv[:4])))
+        r_prev, t_prev = self._r, self._image_t
+        if not seen:
+            self._uv = self._r = self._r_dot = None
+        else:
+            r = uv[:n].reshape(-1).copy()
+            dt = math.nan if t_prev is None else image_t - t_prev
+            if r_prev is not None and 0.0 < dt <= self.max_frame_gap_s:
+                d = (r - r_prev) / dt
+                if self.rate_filter_tau_s > 0.0 and self._r_dot is not None:
+                    a = 1.0 - math.exp(-dt / self.rate_filter_tau_s)
+                    d = self._r_dot + a * (d - self._r_dot)
+                self._r_dot = d
+            else:
+                self._r_dot = None
+            self._uv, self._r = uv[:4].copy(), r
+        self._image_t = image_t
+
+    def update(self, obs: Observation) -> np.ndarray:
+        """``eta`` ``(4n+8,)`` at ``obs.t`` (NaN where not measured; see :attr:`valid`)."""
+        image_t = float(obs.image_t)
+        if self._image_t is None or image_t > self._image_t:
+            self._new_frame(image_t, obs.uv_px, obs.visible)
+        self.image_age_s = float(obs.t) - image_t
+        R = quat_to_rotmat(np.asarray(obs.q_wb, dtype=float))
+        euler = rotmat_to_euler(R)
+        if self.unwrap_yaw and self._psi_prev is not None:
+            euler[2] += 2.0 * math.pi * round((self._psi_prev - euler[2]) / (2.0 * math.pi))
+        self._psi_prev = float(euler[2])
+        w = np.asarray(obs.w_body, dtype=float)
+        t_bc = (np.asarray(obs.t_body_cam_m, dtype=float) if self.t_body_cam_m is None
+                else self.t_body_cam_m)
+        h_dot = float(obs.v_world[2]) + float(R[2] @ np.cross(w, t_bc))
+        # h: the range ray where it lands on the target, else the marker
+        R_wc = R @ self.R_body_cam
+        h, src = math.nan, "none"
+        rng = float(obs.range_m)
+        if self.h_source_mode == "range" and math.isfinite(rng):
+            on_target = True
+            if self._uv is not None:
+                Xc = self.R_body_cam.T @ (self.t_body_range_m - t_bc - np.array([0.0, 0.0, rng]))
+                if Xc[2] > 0:
+                    foot = self.f_px * Xc[:2] / Xc[2]
+                    c = self._uv.mean(axis=0)
+                    side = c + (self._uv - c) * (self.target_side_m / self.marker_size_m)
+                    on_target = _inside_convex(foot, side)
+            if on_target:
+                h, src = range_height_m(rng, R, t_bc, self.t_body_range_m), "range"
+        if src == "none" and self._uv is not None:
+            h = marker_height_m(self._uv, R_wc, self.f_px, self.marker_size_m)
+            src = "marker" if math.isfinite(h) else "none"
+        self.h_source = src
+        lay = self.layout
+        eta = np.full(lay.size, np.nan)
+        eta[lay.h], eta[lay.h_dot] = h, h_dot
+        if self._r is not None:
+            eta[lay.r] = self._r
+            if self._r_dot is not None:
+                eta[lay.r_dot] = self._r_dot
+        eta[lay.euler] = euler
+        eta[lay.euler_rates] = euler_rates_from_body_rates(euler, w)
+        self.valid = bool(self._r is not None and self._r_dot is not None and math.isfinite(h))
+        return eta
+
+
+# --- over a flight log -------------------------------------------------------------------
+def _frame_times(log) -> tuple[np.ndarray, np.ndarray]:
+    """Per row: the time of the camera frame the row's pixels come from [s], and whether that
+    frame is new at this row.
+
+    From the sidecar's camera schedule when it has one (``camera_hz``, ``inner_hz``,
+    ``physics_hz``: the runner takes frame ``i`` at the first inner-loop tick at or after
+    ``i / camera_hz``); a frame taken at the row's own tick gets the row's time. Without a
+    schedule, a row starts a new frame when its pixels differ from the previous row's (a
+    moving camera never repeats its floats), at the row's time.
+    """
+    t = log.t
+    meta = log.meta
+    if all(k in meta for k in ("camera_hz", "inner_hz")):
+        cam, inner = float(meta["camera_hz"]), float(meta["inner_hz"])
+        phys = float(meta.get("physics_hz", 2 * inner))
+        eps = 0.25 / phys
+        i = np.floor((t + eps) * cam + 1e-9)
+        tick = np.ceil((i / cam - eps) * inner - 1e-6)
+        ti = tick / inner
+        ti = np.where(np.abs(ti - t) < 0.5 / inner, t, np.minimum(ti, t))
+        new = np.ones(len(t), dtype=bool)
+        new[1:] = i[1:] != i[:-1]
+        # frames are stamped at the first row that sees them: take that row's value
+        first = np.maximum.accumulate(np.where(new, np.arange(len(t)), 0))
+        return np.where(new, ti, ti[first]), new
+    uv = log.pixels.reshape(len(t), -1) if log.has_image else np.full((len(t), 8), np.nan)
+    new = np.ones(len(t), dtype=bool)
+    same = np.all((uv[1:] == uv[:-1]) | (np.isnan(uv[1:]) & np.isnan(uv[:-1])), axis=1)
+    new[1:] = ~same
+    first = np.maximum.accumulate(np.where(new, np.arange(len(t)), 0))
+    return t[first], new
+
+
+def advs_inputs_from_log(log) -> np.ndarray:
+    """``u_bar`` ``(N, 6)`` [N, N m] of every row (:func:`advs_input` on the logged thrust,
+    moments and attitude estimate)."""
+    R = quat_to_rotmat(log.q_wb)                      # (N, 3, 3)
+    F = R[:, :, 2] * log.thrust_N[:, None]
+    M = log.moments_body
+    return np.column_stack([F[:, 2], F[:, 0], F[:, 1], M])
+
+
+def advs_states_from_log(log, estimator: ADVSStateEstimator | None = None, **kwargs
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Run :class:`ADVSStateEstimator` over a log's measured columns (never ``log.truth``).
+
+    Args:
+        log: a :class:`~pinnvs.logs.FlightLog` with image columns.
+        estimator: the estimator to run (it is reset first); default one built from the
+            sidecar (``f``, ``marker_size``, ``R_body_cam``, ``t_body_cam``, ``t_body_range``)
+            and ``kwargs``.
+    Returns:
+        ``t (N,)`` [s], ``eta (N, 4n+8)``, ``u (N, 6)`` [N, N m] (:func:`advs_inputs_from_log`),
+        ``valid (N,)`` bool.
+    """
+    if not log.has_image:
+        raise ValueError("advs_states_from_log needs the image columns u1 v1 ... u4 v4 [px]")
+    meta = log.meta
+    if estimator is None:
+        kw = {"f_px": float(meta["f"])}
+        if "marker_size" in meta:
+            kw["marker_size_m"] = float(meta["marker_size"])
+        if "R_body_cam" in meta:
+            kw["R_body_cam"] = np.asarray(meta["R_body_cam"], dtype=float)
+        kw["t_body_cam_m"] = np.asarray(meta.get("t_body_cam", meta.get("t_body_cam_m",
+                                                                      _T_BODY_CAM_M)), float)
+        if "t_body_range" in meta:
+            kw["t_body_range_m"] = np.asarray(meta["t_body_range"], dtype=float)
+        kw.update(kwargs)
+        estimator = ADVSStateEstimator(**kw)
+    elif kwargs:
+        raise TypeError("pass either an estimator or its keyword arguments, not both")
+    estimator.reset()
+    t = log.t
+    image_t, _ = _frame_times(log)
+    P, V, Q, W = log.p_world, log.v_world, log.q_wb, log.w_body
+    UV = log.pixels
+    vis = (log.col("visible") > 0.5) if "visible" in log.data.columns else \
+        np.all(np.isfinite(UV.reshape(len(t), -1)), axis=1)
+    rng = log.col("depth") if "depth" in log.data.columns else np.full(len(t), np.nan)
+    t_bc = estimator.t_body_cam_m if estimator.t_body_cam_m is not None else np.zeros(3)
+    eta = np.empty((len(t), estimator.layout.size))
+    valid = np.zeros(len(t), dtype=bool)
+    for k in range(len(t)):
+        obs = Observation(t=float(t[k]), p_world=P[k], v_world=V[k], q_wb=Q[k], w_body=W[k],
+                          uv_px=UV[k], visible=bool(vis[k]), image_t=float(image_t[k]),
+                          range_m=float(rng[k]), t_body_cam_m=t_bc)
+        eta[k] = estimator.update(obs)
+        valid[k] = estimator.valid
+    return t, eta, advs_inputs_from_log(log), valid
