@@ -51,6 +51,7 @@ book: $(STAMP)
 	PINNVS_QUICK=$(QUICK) $(BIN)/python tools/cache_key.py book/_build/.jupyter_cache
 	PINNVS_QUICK=$(QUICK) $(BIN)/jupyter-book build book -W --keep-going
 	$(BIN)/python tools/check_offline_html.py book/_build/html
+	$(BIN)/python tools/check_book_html.py book/_build/html
 
 test: test-py test-nb
 
