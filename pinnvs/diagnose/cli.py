@@ -13,7 +13,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("log", help="flight log (.parquet or .csv)")
     p.add_argument("--meta", help="sidecar JSON (default: LOG.json beside the log)")
     p.add_argument("--json", dest="json_out", help="write the ranked result as JSON here")
-    p.add_argument("--report", help="write plots (residuals, regressors, before/after) here")
+    p.add_argument("--report", metavar="DIR",
+                   help="write DIR/index.html: one self-contained page (opens offline) with "
+                        "the verdict, the ranked effects, the errors and the figures")
     p.add_argument("--effects", nargs="+", default=None,
                    help="effects to try (default: the catalog's diagnosis library)")
     p.add_argument("--smooth", type=float, default=0.4,
@@ -39,7 +41,6 @@ def run(args: argparse.Namespace) -> int:
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(d.to_json(), indent=2))
     if args.report:
-        from .plots import write_report
-        for path in write_report(d, args.report):
-            print(f"wrote {path}")
+        from .report import write_report
+        print(f"wrote {write_report(d, args.report, log_name=Path(args.log).name)}")
     return 0
