@@ -35,7 +35,11 @@ How each part of ``eta`` is measured (choices of ours; the paper does not say):
   ``r_dot`` over ``[t_(k-1), t_k]``: its error is ``-(dt/2) r_ddot + O(dt^2)`` (a delay of half
   a frame). With ``tau > 0`` a first-order filter of it,
   ``r_dot_k = r_dot_(k-1) + (1 - exp(-dt/tau)) (d_k - r_dot_(k-1))`` (started at ``d_k``).
-  A repeated frame holds ``r_dot``; after a frame without the marker the rate restarts.
+  A repeated frame holds ``r_dot``; after a frame without the marker the rate restarts, and so
+  it does after a jump no camera motion can make (any corner faster than
+  ``max_pixel_rate_px_s``, 3000 px/s by default: at 1 m above the marker, 3 m/s and 2 rad/s
+  move a corner by about 1300 px/s here), which is a detection glitch, not motion: the frame
+  starts a new track and the sample is invalid.
 * ``phi, theta, psi`` [rad]: Z-Y-X Euler angles (:func:`pinnvs.frames.rotmat_to_euler`) of
   the quaternion estimate; ``psi`` is unwrapped (continuous over a flight; ``unwrap_yaw``).
 * Euler rates [rad/s] from the body rates: ``eta_dot = W(phi, theta)^-1 w_body`` (the inverse
@@ -180,6 +184,8 @@ class ADVSStateEstimator:
             ``"marker"``.
         rate_filter_tau_s: time constant of the pixel-rate filter [s] (0: 2-point difference).
         max_frame_gap_s: longest gap between two frames that still gives a rate [s].
+        max_pixel_rate_px_s: a corner moving faster than this between two frames is a
+            detection glitch [px/s]: the rate restarts from that frame.
         unwrap_yaw: keep ``psi`` continuous over the flight.
     """
 
@@ -188,7 +194,8 @@ class ADVSStateEstimator:
                  R_body_cam=R_BODY_CAM_NOMINAL, t_body_cam_m=None,
                  t_body_range_m=_T_BODY_RANGE_M, target_side_m: float | None = None,
                  h_source: str = "range", rate_filter_tau_s: float = 0.0,
-                 max_frame_gap_s: float = 0.1, unwrap_yaw: bool = True):
+                 max_frame_gap_s: float = 0.1, max_pixel_rate_px_s: float = 3000.0,
+                 unwrap_yaw: bool = True):
         if not 1 <= int(n_points) <= 4:
             raise ValueError(f"n_points must be 1..4 (the marker's corners), got {n_points!r}")
         if h_source not in H_SOURCES:
@@ -212,6 +219,10 @@ class ADVSStateEstimator:
         self.h_source_mode = h_source
         self.rate_filter_tau_s = float(rate_filter_tau_s)
         self.max_frame_gap_s = float(max_frame_gap_s)
+        if not max_pixel_rate_px_s > 0:
+            raise ValueError(f"max_pixel_rate_px_s [px/s] must be > 0, got "
+                             f"{max_pixel_rate_px_s!r}")
+        self.max_pixel_rate_px_s = float(max_pixel_rate_px_s)
         self.unwrap_yaw = bool(unwrap_yaw)
         self.reset()
 
@@ -238,10 +249,13 @@ class ADVSStateEstimator:
             dt = math.nan if t_prev is None else image_t - t_prev
             if r_prev is not None and 0.0 < dt <= self.max_frame_gap_s:
                 d = (r - r_prev) / dt
-                if self.rate_filter_tau_s > 0.0 and self._r_dot is not None:
-                    a = 1.0 - math.exp(-dt / self.rate_filter_tau_s)
-                    d = self._r_dot + a * (d - self._r_dot)
-                self._r_dot = d
+                if float(np.max(np.abs(d))) > self.max_pixel_rate_px_s:
+                    self._r_dot = None          # a glitch: start a new track here
+                else:
+                    if self.rate_filter_tau_s > 0.0 and self._r_dot is not None:
+                        a = 1.0 - math.exp(-dt / self.rate_filter_tau_s)
+                        d = self._r_dot + a * (d - self._r_dot)
+                    self._r_dot = d
             else:
                 self._r_dot = None
             self._uv, self._r = uv[:4].copy(), r

@@ -192,6 +192,17 @@ def test_rate_estimators_on_a_known_signal():
     assert b[12][LAY.r_dot][0] == pytest.approx(expect, rel=1e-9)
 
 
+def test_a_detection_glitch_restarts_the_rate():
+    base = np.array([[-30.0, 30.0], [30.0, 30.0], [30.0, -30.0], [-30.0, -30.0]])
+    est = ADVSStateEstimator()
+    out = []
+    for k in range(6):
+        jump = 100.0 if k >= 3 else 0.0       # 100 px in 20 ms: 5000 px/s
+        out.append((est.update(_obs(0.02 * k, base + jump + k)), est.valid))
+    assert [v for _, v in out] == [False, True, True, False, True, True]
+    np.testing.assert_allclose(out[5][0][LAY.r_dot], 50.0)
+
+
 def test_inputs_and_marker_height():
     q = euler_to_quat(0.1, -0.2, 0.7)
     u = advs_input(15.0, [0.01, -0.02, 0.003], q)
