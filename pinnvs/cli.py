@@ -51,7 +51,15 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "_missing", False):
         parser.error(f"command '{args.command}' is not available in this build")
     mod = importlib.import_module(args._module)
-    return int(mod.run(args) or 0)
+    try:
+        return int(mod.run(args) or 0)
+    except BrokenPipeError:
+        # the reader went away (``... | head``): exit quietly, as a Unix tool does; stdout is
+        # pointed at /dev/null so that the interpreter's final flush does not raise again
+        import os
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

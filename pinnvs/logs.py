@@ -43,7 +43,9 @@ import pandas as pd
 
 __all__ = ["REQUIRED_COLUMNS", "IMAGE_COLUMNS", "TARGET_COLUMNS", "OPTIONAL_COLUMNS", "UNITS",
            "FlightLog", "LogError", "load_log", "save_log", "validate_frame", "validate_meta",
-           "validate_units", "sidecar_path", "QUAT_NORM_TOL", "DT_TOL", "HOVER_RATIO_RANGE"]
+           "validate_units", "sidecar_path", "QUAT_NORM_TOL", "DT_TOL", "HOVER_RATIO_RANGE",
+           "PLAUSIBLE_ABS", "META_RANGE", "OPTIONAL_META", "write_text_atomic",
+           "read_sidecar"]
 
 REQUIRED_COLUMNS = ("t", "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz",
                     "wx", "wy", "wz", "thrust", "mx", "my", "mz")
@@ -65,9 +67,40 @@ DT_TOL = 1.5
 #: multirotor hovers near 1; far outside means a unit error (mass in grams, thrust normalised).
 HOVER_RATIO_RANGE = (0.2, 5.0)
 
+#: Largest plausible magnitude per unit of a log column: a finite value beyond it is a unit or
+#: encoding error (a timestamp in nanoseconds, a position in millimetres, garbage), not a
+#: flight. Generous bounds for any multirotor: 1000 km of travel, 300 m/s (faster than any
+#: multirotor), 200 rad/s (11 500 deg/s, beyond a gyroscope's range), 10^5 px.
+PLAUSIBLE_ABS = {"s": 1e9, "m": 1e6, "m/s": 300.0, "rad/s": 200.0, "px": 1e5}
+#: The commanded thrust and moments are judged against the sidecar's vehicle: thrust at most
+#: this many times its weight ``mass g`` [N], moments at most that thrust times 10 m of lever
+#: arm [N m] (a multirotor's is < 1 m).
+PLAUSIBLE_THRUST_TO_WEIGHT = 50.0
+PLAUSIBLE_MOMENT_ARM_M = 10.0
+
 _REQUIRED_META = {"mass": "kg", "inertia": "kg m^2 (list [Jx, Jy, Jz])", "g": "m/s^2",
                   "dt": "s"}
 _CAMERA_META = {"f": "px", "width": "px", "height": "px"}
+#: Plausible range of each numeric sidecar key (a value outside is a unit error or garbage):
+#: a 1 g micro drone to a 10 t vehicle; principal inertia from a 25 mm micro quad's 1e-7 kg m^2;
+#: g on any body a multirotor flies on (Mars 3.7) up to 30 m/s^2; 10 us to 100 s log steps.
+META_RANGE = {"mass": (1e-3, 1e4), "inertia": (1e-8, 1e4), "g": (1.0, 30.0),
+              "dt": (1e-5, 100.0), "f": (1.0, 1e6), "width": (1.0, 1e5), "height": (1.0, 1e5)}
+#: Optional sidecar keys the diagnosis reads: key -> (unit, shape, (low, high) or None).
+#: ``shape`` () is a number, (3,) a 3-vector, (3, 3) a rotation matrix.
+OPTIONAL_META = {
+    "arm_length": ("m", (), (1e-3, 10.0)),
+    "yaw_moment_coeff": ("m", (), (1e-5, 1.0)),
+    "max_rotor_thrust": ("N", (), (1e-3, 1e5)),
+    "marker_size": ("m", (), (1e-3, 100.0)),
+    "ground_z_m": ("m", (), (-1e4, 1e4)),
+    "R_body_cam": ("-", (3, 3), None),
+    "t_body_cam": ("m", (3,), (-10.0, 10.0)),
+    "t_body_cam_m": ("m", (3,), (-10.0, 10.0)),
+    "t_body_range": ("m", (3,), (-10.0, 10.0)),
+}
+#: Relative tolerance of the rigid body's triangle inequality on the principal inertia.
+INERTIA_TRIANGLE_TOL = 0.01
 
 
 class LogError(ValueError):
@@ -188,6 +221,16 @@ def validate_frame(df: pd.DataFrame) -> None:
                        + ", ".join(f"'{c}' [{UNITS[c]}]" for c in missing))
     if len(df) < 2:
         raise LogError(f"a flight log needs at least 2 rows, got {len(df)}")
+    if not df.columns.is_unique:
+        dup = sorted({str(c) for c in df.columns[df.columns.duplicated()]})
+        raise LogError(f"column name(s) {', '.join(dup)} appear more than once")
+    for c in REQUIRED_COLUMNS + OPTIONAL_COLUMNS:
+        # a True/False column is not a measurement (only 'visible' is a flag, 0/1)
+        if c in df.columns and c != "visible" and (
+                df[c].dtype.kind == "b" or (df[c].dtype.kind == "O" and len(df[c]) and
+                                            any(isinstance(v, (bool, np.bool_))
+                                                for v in df[c].iloc[:50]))):
+            raise LogError(f"column '{c}' [{UNITS[c]}] holds True/False values, not numbers")
     present_img = [c for c in IMAGE_COLUMNS if c in df.columns]
     if present_img and len(present_img) != len(IMAGE_COLUMNS):
         absent = [c for c in IMAGE_COLUMNS if c not in df.columns]
@@ -197,7 +240,7 @@ def validate_frame(df: pd.DataFrame) -> None:
     for c in (() if _numbers_fine(df, numeric) else numeric):   # the loop names the bad one
         try:
             col = pd.to_numeric(df[c], errors="raise").to_numpy(dtype=float)
-        except (ValueError, TypeError) as exc:
+        except (ValueError, TypeError, OverflowError) as exc:
             raise LogError(f"column '{c}' [{UNITS[c]}] is not numeric: {exc}") from None
         if c in IMAGE_COLUMNS or c == "depth":
             # Image features may be NaN where the marker is not visible.
@@ -211,6 +254,16 @@ def validate_frame(df: pd.DataFrame) -> None:
             i = int(np.flatnonzero(bad)[0])
             raise LogError(f"column '{c}' [{UNITS[c]}] has a non-finite value ({col[i]!r}) at "
                            f"{_fmt_row(i)}; {int(bad.sum())} such row(s) in all")
+    for c in numeric:
+        lim = PLAUSIBLE_ABS.get(UNITS[c])
+        if lim is None or c == "visible":
+            continue
+        col = df[c].to_numpy(dtype=float)
+        bad = np.abs(col) > lim              # NaN compares False: allowed NaNs pass
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise LogError(f"column '{c}' [{UNITS[c]}] has an implausible value {col[i]:.6g} at "
+                           f"{_fmt_row(i)} (beyond +-{lim:g} {UNITS[c]}): is the unit right?")
     t = df["t"].to_numpy(dtype=float)
     dt = np.diff(t)
     if (dt <= 0).any():
@@ -236,8 +289,52 @@ def validate_frame(df: pd.DataFrame) -> None:
             raise LogError(f"column 'visible' [0/1] must be 0 or 1: {vis[i]!r} at {_fmt_row(i)}")
 
 
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _meta_number(key: str, v: Any, unit: str, rng: tuple[float, float] | None) -> float:
+    """A finite number within ``rng`` (LogError naming the key, unit and range otherwise)."""
+    if not _number(v):
+        raise LogError(f"sidecar key '{key}' [{unit}] must be a number, got {v!r:.80}")
+    try:
+        x = float(v)
+    except OverflowError:
+        raise LogError(f"sidecar key '{key}' [{unit}] is too large for a number") from None
+    if not math.isfinite(x):
+        raise LogError(f"sidecar key '{key}' [{unit}] must be finite, got {v!r}")
+    if rng is not None and not rng[0] <= x <= rng[1]:
+        raise LogError(f"sidecar key '{key}' [{unit}] = {x:.6g} is outside the plausible range "
+                       f"[{rng[0]:g}, {rng[1]:g}] {unit}: is the unit right?")
+    return x
+
+
+def _meta_array(key: str, v: Any, unit: str, shape: tuple[int, ...]) -> np.ndarray:
+    """A finite array of ``shape`` from a JSON list (LogError naming the key otherwise)."""
+    def ok(x, shp):
+        if not shp:
+            return _number(x)
+        return isinstance(x, (list, tuple)) and len(x) == shp[0] and all(ok(e, shp[1:])
+                                                                          for e in x)
+    if not ok(v, shape):
+        raise LogError(f"sidecar key '{key}' [{unit}] must be a {'x'.join(map(str, shape))} "
+                       f"array of numbers, got {v!r:.80}")
+    try:
+        a = np.asarray(v, dtype=float)
+    except OverflowError:
+        raise LogError(f"sidecar key '{key}' [{unit}] holds a number too large") from None
+    if not np.all(np.isfinite(a)):
+        raise LogError(f"sidecar key '{key}' [{unit}] must be finite, got {v!r:.80}")
+    return a
+
+
 def validate_meta(meta: Any, has_image: bool = False) -> None:
-    """Check the sidecar's keys, types and units; raise :class:`LogError`."""
+    """Check the sidecar's keys, types, shapes, finiteness and plausible ranges (required keys
+    :data:`META_RANGE`, optional ones :data:`OPTIONAL_META`); raise :class:`LogError`.
+
+    The principal inertia must also obey a rigid body's triangle inequality (``J_x + J_y >=
+    J_z`` and its permutations, within :data:`INERTIA_TRIANGLE_TOL`).
+    """
     if not isinstance(meta, dict):
         raise LogError(f"the sidecar must be a JSON object, got {type(meta).__name__}")
     need = dict(_REQUIRED_META)
@@ -248,18 +345,46 @@ def validate_meta(meta: Any, has_image: bool = False) -> None:
             raise LogError(f"sidecar is missing key '{key}' [{unit}]")
     inertia = meta["inertia"]
     if (not isinstance(inertia, (list, tuple)) or len(inertia) != 3
-            or not all(isinstance(j, (int, float)) and not isinstance(j, bool) for j in inertia)):
+            or not all(_number(j) for j in inertia)):
         raise LogError(f"sidecar key 'inertia' must be a list of three numbers [Jx, Jy, Jz] "
-                       f"[kg m^2], got {inertia!r}")
+                       f"[kg m^2], got {inertia!r:.80}")
     scalars = ["mass", "g", "dt"] + (["f", "width", "height"] if has_image else [])
     for key in scalars + ["inertia"]:
         vals = meta[key] if key == "inertia" else [meta[key]]
+        unit = {**_REQUIRED_META, **_CAMERA_META}[key]
         for v in vals:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                    or v <= 0:
-                unit = {**_REQUIRED_META, **_CAMERA_META}[key]
-                raise LogError(f"sidecar key '{key}' [{unit}] must be a positive finite number, "
-                               f"got {meta[key]!r}")
+            if not _number(v) or not _finite_float(v) or v <= 0:
+                raise LogError(f"sidecar key '{key}' [{unit}] must be a positive finite "
+                               f"number, got {meta[key]!r:.80}")
+            _meta_number(key, v, unit.split(" (")[0], META_RANGE[key])
+    J = np.asarray(inertia, dtype=float)
+    for i in range(3):
+        if J[i] > (J.sum() - J[i]) * (1.0 + INERTIA_TRIANGLE_TOL):
+            raise LogError(f"sidecar key 'inertia' [kg m^2] = {list(map(float, J))} violates a "
+                           f"rigid body's triangle inequality (J{'xyz'[i]} > the sum of the "
+                           f"other two): no physical body has these principal moments")
+    for key, (unit, shape, rng) in OPTIONAL_META.items():
+        if key not in meta:
+            continue
+        if shape == ():
+            _meta_number(key, meta[key], unit, rng)
+            continue
+        a = _meta_array(key, meta[key], unit, shape)
+        if shape == (3, 3):
+            if (not np.allclose(a @ a.T, np.eye(3), atol=1e-3)
+                    or abs(np.linalg.det(a) - 1.0) > 1e-3):
+                raise LogError(f"sidecar key '{key}' must be a rotation matrix (orthonormal, "
+                               f"determinant +1), got {meta[key]!r:.120}")
+        elif rng is not None and np.any((a < rng[0]) | (a > rng[1])):
+            raise LogError(f"sidecar key '{key}' [{unit}] = {a.tolist()} is outside the "
+                           f"plausible range [{rng[0]:g}, {rng[1]:g}] {unit} per component")
+
+
+def _finite_float(v: Any) -> bool:
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
 
 
 def validate_units(df: pd.DataFrame, meta: dict[str, Any]) -> None:
@@ -278,50 +403,124 @@ def validate_units(df: pd.DataFrame, meta: dict[str, Any]) -> None:
                        f"'dt' [s] is {dt:g}: is 't' in seconds (not ms or us), and 'dt' right?")
     thrust = df["thrust"].to_numpy(dtype=float)
     flying = thrust > 0
-    if flying.sum() >= 2:
-        ratio = float(np.median(thrust[flying])) / (float(meta["mass"]) * float(meta["g"]))
-        lo, hi = HOVER_RATIO_RANGE
-        if not lo <= ratio <= hi:
-            raise LogError(f"column 'thrust' [N] has a median {np.median(thrust[flying]):.4g} N, "
-                           f"{ratio:.3g} times the sidecar's weight mass * g = "
-                           f"{meta['mass']} kg * {meta['g']} m/s^2 (expected about 1 in flight): "
-                           f"is 'mass' in kg and 'thrust' in newtons (not normalised)?")
+    if flying.sum() < 2:
+        raise LogError(f"column 'thrust' [N] is positive in {int(flying.sum())} of {len(thrust)} "
+                       f"rows: a multirotor in flight pushes up (thrust > 0 along body +z); is "
+                       f"the sign or the frame (FLU, not FRD) right, and is it a flight?")
+    weight = float(meta["mass"]) * float(meta["g"])
+    big = np.abs(thrust) > PLAUSIBLE_THRUST_TO_WEIGHT * weight
+    if big.any():
+        i = int(np.flatnonzero(big)[0])
+        raise LogError(f"column 'thrust' [N] has an implausible value {thrust[i]:.6g} at "
+                       f"{_fmt_row(i)}: more than {PLAUSIBLE_THRUST_TO_WEIGHT:g} times the "
+                       f"sidecar's weight {weight:.4g} N")
+    lim_m = PLAUSIBLE_THRUST_TO_WEIGHT * weight * PLAUSIBLE_MOMENT_ARM_M
+    for c in ("mx", "my", "mz"):
+        m = df[c].to_numpy(dtype=float)
+        big = np.abs(m) > lim_m
+        if big.any():
+            i = int(np.flatnonzero(big)[0])
+            raise LogError(f"column '{c}' [N m] has an implausible value {m[i]:.6g} at "
+                           f"{_fmt_row(i)} (beyond +-{lim_m:.4g} N m for a vehicle of "
+                           f"{weight:.4g} N)")
+    ratio = float(np.median(thrust[flying])) / weight
+    lo, hi = HOVER_RATIO_RANGE
+    if not lo <= ratio <= hi:
+        raise LogError(f"column 'thrust' [N] has a median {np.median(thrust[flying]):.4g} N, "
+                       f"{ratio:.3g} times the sidecar's weight mass * g = "
+                       f"{meta['mass']} kg * {meta['g']} m/s^2 (expected about 1 in flight): "
+                       f"is 'mass' in kg and 'thrust' in newtons (not normalised)?")
+
+
+#: Largest sidecar accepted [bytes]: a sidecar is a few hundred bytes of JSON.
+MAX_SIDECAR_BYTES = 1_000_000
 
 
 def _read_table(path: Path) -> pd.DataFrame:
+    """The table of a ``.parquet`` or ``.csv`` log; any reading failure becomes a
+    :class:`LogError` naming the file (a corrupt Parquet file, a text file in UTF-16, ...)."""
     suffix = path.suffix.lower()
-    if suffix == ".parquet":
-        return pd.read_parquet(path)
-    if suffix in (".csv", ".txt"):
-        return pd.read_csv(path)
-    raise LogError(f"unknown log format '{path.suffix}' for {path}: use .parquet or .csv")
+    if suffix not in (".parquet", ".csv", ".txt"):
+        raise LogError(f"unknown log format '{path.suffix}' for {path}: use .parquet, .csv or "
+                       f".ulg (PX4)")
+    try:
+        if suffix == ".parquet":
+            df = pd.read_parquet(path)
+        else:
+            df = pd.read_csv(path, encoding="utf-8", encoding_errors="strict")
+    except (UnicodeError, MemoryError, RecursionError) as exc:
+        raise LogError(f"cannot read log {path}: {type(exc).__name__}: {exc!s:.200} (a CSV log "
+                       f"must be UTF-8 text)") from None
+    except Exception as exc:  # noqa: BLE001 - pyarrow/pandas raise many kinds on a bad file
+        raise LogError(f"cannot read log {path} as {suffix[1:]}: {type(exc).__name__}: "
+                       f"{exc!s:.200}") from None
+    if not isinstance(df, pd.DataFrame):
+        raise LogError(f"cannot read log {path}: not a table")
+    df.columns = [str(c) for c in df.columns]
+    return df
+
+
+def read_sidecar(mpath: str | os.PathLike) -> dict[str, Any]:
+    """The sidecar's JSON object; every reading failure (a directory, not UTF-8, too deep, a
+    5000-digit number, not an object) becomes a :class:`LogError` naming the file."""
+    mpath = Path(mpath)
+    if not mpath.exists():
+        raise LogError(f"sidecar not found: {mpath} (pass --meta, or write the JSON sidecar "
+                       f"beside the log)")
+    if not mpath.is_file():
+        raise LogError(f"sidecar {mpath} is not a file")
+    try:
+        if mpath.stat().st_size > MAX_SIDECAR_BYTES:
+            raise LogError(f"sidecar {mpath} is {mpath.stat().st_size} bytes; a sidecar is a "
+                           f"small JSON object (at most {MAX_SIDECAR_BYTES} bytes)")
+        text = mpath.read_bytes().decode("utf-8")
+        meta = json.loads(text)
+    except LogError:
+        raise
+    except UnicodeDecodeError as exc:
+        raise LogError(f"sidecar {mpath} is not UTF-8 text: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise LogError(f"sidecar {mpath} is not valid JSON: {exc}") from None
+    except RecursionError:
+        raise LogError(f"sidecar {mpath} is nested too deeply to be a sidecar") from None
+    except (ValueError, OSError, MemoryError) as exc:   # 5000-digit integers, I/O errors
+        raise LogError(f"cannot read sidecar {mpath}: {type(exc).__name__}: {exc!s:.200}"
+                       ) from None
+    if not isinstance(meta, dict):
+        raise LogError(f"sidecar {mpath} must hold a JSON object, got {type(meta).__name__}")
+    return meta
 
 
 def load_log(path: str | os.PathLike, meta: str | os.PathLike | dict | None = None) -> FlightLog:
-    """Read and validate a log (``.parquet`` or ``.csv``) and its sidecar.
+    """Read and validate a log (``.parquet``, ``.csv``, or a PX4 ``.ulg``) and its sidecar.
 
     Args:
         path: the log file.
-        meta: the sidecar path, or the sidecar dict; defaults to ``<log>.json`` beside it.
+        meta: the sidecar path, or the sidecar dict; defaults to ``<log>.json`` beside it (a
+            ``.ulg`` file needs none: :func:`pinnvs.px4.ulog.ulog_to_log` builds it from the
+            log's parameters; a dict given here overrides its keys).
     Raises:
-        LogError: naming the column, row or key that does not follow the schema.
+        LogError: naming the file, or the column, row or key that does not follow the schema.
     """
     path = Path(path)
     if not path.exists():
         raise LogError(f"log file not found: {path}")
+    if not path.is_file():
+        raise LogError(f"log {path} is not a file")
+    if path.suffix.lower() == ".ulg":
+        from .px4.ulog import ulog_to_log
+        over = dict(meta) if isinstance(meta, dict) else (
+            read_sidecar(meta) if meta is not None else {})
+        return ulog_to_log(path, meta=over)
     df = _read_table(path)
     if isinstance(meta, dict):
         meta_dict = dict(meta)
     else:
-        mpath = Path(meta) if meta is not None else sidecar_path(path)
-        if not mpath.exists():
-            raise LogError(f"sidecar not found: {mpath} (pass --meta, or write the JSON sidecar "
-                           f"beside the log)")
-        try:
-            meta_dict = json.loads(mpath.read_text())
-        except json.JSONDecodeError as exc:
-            raise LogError(f"sidecar {mpath} is not valid JSON: {exc}") from None
-    return FlightLog(df, meta_dict)
+        meta_dict = read_sidecar(Path(meta) if meta is not None else sidecar_path(path))
+    try:
+        return FlightLog(df, meta_dict)
+    except LogError as exc:
+        raise LogError(f"{path}: {exc}") from None
 
 
 def save_log(log: FlightLog, path: str | os.PathLike, *, overwrite: bool = True) -> Path:
@@ -346,6 +545,22 @@ def save_log(log: FlightLog, path: str | os.PathLike, *, overwrite: bool = True)
     tmp_meta.write_text(json.dumps(log.meta, indent=2, sort_keys=True, default=_json_default))
     os.replace(tmp, path)
     os.replace(tmp_meta, sidecar_path(path))
+    return path
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename:
+    readers see the old file or the new one, never half of one; a failure leaves the old."""
+    import tempfile
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     return path
 
 

@@ -1,5 +1,6 @@
 """Flight-log writing and validation (engineer B tests the lead's pinnvs.logs)."""
 import json
+import re
 
 import numpy as np
 import pytest
@@ -124,3 +125,155 @@ def test_simulate_refuses_to_overwrite_and_checks_the_folder_first(tmp_path, cap
     assert main(["simulate", "--duration", "0.5", "--no-progress",
                  "--out", str(blocked / "x.parquet")]) == 2
     assert "cannot write" in capsys.readouterr().err
+
+
+# -- input that fails cleanly ------------------------------------------------------------------
+def _write(tmp_path, df, meta, name="run.csv"):
+    path = tmp_path / name
+    if path.suffix == ".parquet":
+        df.to_parquet(path, index=False)
+    else:
+        df.to_csv(path, index=False)
+    sidecar_path(path).write_text(json.dumps(meta))
+    return path
+
+
+def test_corrupt_files_become_log_errors_naming_the_file(log, tmp_path):
+    good = _write(tmp_path, log.data, log.meta, "good.parquet")
+    bad = tmp_path / "bad.parquet"
+    data = good.read_bytes()
+    bad.write_bytes(data[: len(data) // 2] + data[-8:])         # a Parquet file cut short
+    sidecar_path(bad).write_text(json.dumps(log.meta))
+    with pytest.raises(LogError, match="bad.parquet"):
+        load_log(bad)
+    utf16 = tmp_path / "utf16.csv"
+    utf16.write_bytes(log.data.to_csv(index=False).encode("utf-16"))
+    sidecar_path(utf16).write_text(json.dumps(log.meta))
+    with pytest.raises(LogError, match="utf16.csv.*UTF-8"):
+        load_log(utf16)
+    folder = tmp_path / "dir.csv"
+    folder.mkdir()
+    with pytest.raises(LogError, match="dir.csv is not a file"):
+        load_log(folder)
+    p = _write(tmp_path, log.data, log.meta, "deep.csv")
+    sidecar_path(p).write_text("[" * 100000 + "]" * 100000)
+    with pytest.raises(LogError, match="deep.json"):
+        load_log(p)
+    sidecar_path(p).write_text('{"mass": ' + "9" * 5000 + "}")
+    with pytest.raises(LogError, match="deep.json"):
+        load_log(p)
+    sidecar_path(p).write_bytes(json.dumps(log.meta).encode("utf-16"))
+    with pytest.raises(LogError, match="deep.json is not UTF-8"):
+        load_log(p)
+    sidecar_path(p).unlink()
+    sidecar_path(p).mkdir()
+    with pytest.raises(LogError, match="deep.json is not a file"):
+        load_log(p)
+
+
+@pytest.mark.parametrize("key,value,match", [
+    ("mass", 1e-300, r"'mass' \[kg\].*plausible"),
+    ("inertia", [1e-300, 0.015, 0.03], r"'inertia'.*plausible"),
+    ("inertia", [0.015, 0.0015, 0.03], "triangle inequality"),
+    ("g", 9810.0, r"'g'.*plausible"),
+    ("arm_length", "0.225", r"'arm_length' \[m\] must be a number"),
+    ("arm_length", -0.2, r"'arm_length' \[m\].*plausible"),
+    ("max_rotor_thrust", float("nan"), r"'max_rotor_thrust' \[N\] must be finite"),
+    ("R_body_cam", [[1, 0, 0], [0, 1, 0]], r"'R_body_cam'.*3x3"),
+    ("R_body_cam", [[2, 0, 0], [0, 1, 0], [0, 0, 1]], "rotation matrix"),
+    ("t_body_cam", [0.0, 0.0, 1e9], r"'t_body_cam' \[m\].*plausible"),
+    ("t_body_range", [0.0, True, 0.0], r"'t_body_range'.*array of numbers"),
+])
+def test_every_sidecar_key_is_validated(log, key, value, match):
+    with pytest.raises(LogError, match=match):
+        FlightLog(log.data.copy(), {**log.meta, key: value})
+
+
+def test_bool_columns_never_positive_thrust_and_implausible_values(log, tmp_path):
+    df = log.data.copy()
+    df["vx"] = df["vx"] > 0
+    with pytest.raises(LogError, match=r"'vx' \[m/s\] holds True/False"):
+        FlightLog(df, dict(log.meta))
+    for thrust in (0.0, -14.7):
+        with pytest.raises(LogError, match=r"'thrust' \[N\] is positive in 0"):
+            FlightLog(log.data.assign(thrust=thrust), dict(log.meta))
+    for col, val, match in (("x", 1e12, r"'x' \[m\] has an implausible value 1e\+12 at row 3"),
+                            ("wy", 5e3, r"'wy' \[rad/s\] has an implausible"),
+                            ("thrust", 1e6, r"'thrust' \[N\] has an implausible"),
+                            ("mz", 1e5, r"'mz' \[N m\] has an implausible")):
+        df = log.data.copy()
+        df.loc[3, col] = val
+        with pytest.raises(LogError, match=match):
+            FlightLog(df, dict(log.meta))
+
+
+def test_diagnose_refuses_to_overwrite_its_inputs_and_checks_outputs_first(log, tmp_path, capsys):
+    from pinnvs.cli import main
+    path = _write(tmp_path, log.data, log.meta, "run.csv")
+    before = path.read_bytes(), sidecar_path(path).read_bytes()
+    for out in (path, sidecar_path(path)):
+        assert main(["diagnose", str(path), "--json", str(out)]) == 2
+        assert "refusing to overwrite" in capsys.readouterr().err
+        assert main(["diagnose", str(path), "--report", str(out)]) == 2
+    assert (path.read_bytes(), sidecar_path(path).read_bytes()) == before
+    (tmp_path / "adir").mkdir()
+    assert main(["diagnose", str(path), "--json", str(tmp_path / "adir")]) == 2
+    assert "is a folder" in capsys.readouterr().err
+    blocked = tmp_path / "file"
+    blocked.write_text("x")
+    assert main(["diagnose", str(path), "--json", str(blocked / "out.json")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot write" in err and "nothing was analysed" in err
+    for bad in ("nan", "-1", "100"):
+        assert main(["diagnose", str(path), "--smooth", bad]) == 2
+        assert "--smooth must be a window in [0.05, 2] s" in capsys.readouterr().err
+
+
+def test_a_failed_diagnosis_keeps_the_earlier_result_and_says_so(log, tmp_path, capsys):
+    from pinnvs.cli import main
+    path = _write(tmp_path, log.data.drop(columns=["vz"]), log.meta, "run.csv")
+    out = tmp_path / "out.json"
+    out.write_text('{"earlier": true}')
+    assert main(["diagnose", str(path), "--json", str(out)]) == 2
+    assert out.read_text() == '{"earlier": true}'
+    assert "left as it was: it is from an earlier run" in capsys.readouterr().err
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_write_text_atomic_leaves_the_old_file_on_failure(tmp_path):
+    from pinnvs.logs import write_text_atomic
+    p = tmp_path / "a.json"
+    write_text_atomic(p, "old")
+    with pytest.raises(TypeError):
+        write_text_atomic(p, 12345)          # not text: nothing replaced
+    assert p.read_text() == "old" and sorted(x.name for x in tmp_path.iterdir()) == ["a.json"]
+
+
+def test_broken_pipe_exits_quietly():
+    import subprocess
+    import sys
+    # a command whose reader has gone away (``| head``): the write raises BrokenPipeError
+    code = ("import pinnvs.params_cli as m, sys\n"
+            "def run(args):\n    raise BrokenPipeError(32, 'Broken pipe')\n"
+            "m.run = run\nfrom pinnvs.cli import main\nsys.exit(main(['params']))\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 1 and proc.stderr == "", proc.stderr
+
+
+@pytest.mark.parametrize("flag,value,match", [
+    ("--duration", "nan", r"--duration must be a finite number in \[0.1, 600\] s"),
+    ("--duration", "-1", r"--duration must be"),
+    ("--altitude", "1e9", r"--altitude must be a finite number in \[0.5, 20\] m"),
+    ("--speed", "inf", r"--speed must be a finite number in \[0, 3\] m/s"),
+    ("--radius", "0", r"--radius must be"),
+    ("--log-hz", "0", r"--log-hz must be a finite number in \[0.5, 50\] Hz"),
+    ("--log-hz", "7", r"--log-hz 7 must divide the 50 Hz outer loop"),
+])
+def test_simulate_arguments_are_checked_with_the_allowed_range(tmp_path, capsys, flag, value,
+                                                                match):
+    from pinnvs.cli import main
+    out = tmp_path / "x.parquet"
+    assert main(["simulate", "--no-progress", "--out", str(out), flag, value]) == 2
+    assert re.search(match, capsys.readouterr().err)
+    assert not out.exists()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import socket
+import time
 
 import numpy as np
 import pandas as pd
@@ -363,3 +364,52 @@ def test_inprocess_take_off_hold_land_and_auto_disarm():
         tel, t_off = wait_until(fc, lambda s: not s.armed, limit_s=5.0, step_s=0.02)
         assert t_off == pytest.approx(2.0, abs=0.1)                    # COM_DISARM_LAND
         assert tel.p_world[2] == pytest.approx(0.175, abs=0.01)
+
+
+def test_companion_drops_a_nan_telemetry_message_and_keeps_the_last_good_state():
+    """A real UDP exchange on loopback with a hand-driven far end: one NaN (or zero)
+    quaternion, one NaN position, must not reach the controller nor poison later calls."""
+    from pymavlink.dialects.v20 import common
+    from pinnvs.px4.mavlink_backend import MavlinkFlight
+    far = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    far.bind(("127.0.0.1", 0))
+    fc = MavlinkFlight(port=far.getsockname()[1])
+    try:
+        mav = common.MAVLink(None, srcSystem=1, srcComponent=1)
+        to = fc.sock.getsockname()
+
+        def send(*msgs):
+            for m in msgs:
+                far.sendto(m.pack(mav), to)
+
+        def state(t_ms, q, x, ctrl=0.5):
+            return (mav.attitude_quaternion_encode(t_ms, *q, 0.1, 0.0, 0.0),
+                    mav.local_position_ned_encode(t_ms, x, 0.0, -2.0, 0.0, 0.0, 0.0),
+                    mav.actuator_control_target_encode(t_ms * 1000, 0,
+                                                       [0.0, 0.0, 0.0, ctrl, 0, 0, 0, 0]))
+        send(mav.heartbeat_encode(common.MAV_TYPE_QUADROTOR, common.MAV_AUTOPILOT_PX4, 0, 0,
+                                  common.MAV_STATE_ACTIVE), *state(1000, [1, 0, 0, 0], 1.0))
+        fc.connect(timeout_s=5.0)
+        tel = fc.telemetry()
+        assert tel.t == pytest.approx(1.0) and np.isfinite(tel.q_wb).all()
+        q_good = tel.q_wb.copy()
+        for k, (bad_q, bad_x) in enumerate((([math.nan, 0, 0, 0], math.nan),
+                                            ([0.0, 0, 0, 0], math.inf))):
+            send(*state(1020, bad_q, bad_x))
+            deadline = time.monotonic() + 5.0
+            while fc.dropped_messages < 2 * (k + 1) and time.monotonic() < deadline:
+                fc._pump(0.05)
+            tel = fc.telemetry()
+            assert np.isfinite(tel.q_wb).all() and np.allclose(tel.q_wb, q_good)
+            assert np.isfinite(tel.p_world).all()
+        assert fc.dropped_messages == 4       # 2 quaternions and 2 positions
+        send(*state(1040, [0.0, 1.0, 0.0, 0.0], 3.0))   # a good one replaces the state
+        tel = fc.wait(0.0)
+        deadline = time.monotonic() + 5.0
+        while tel.t < 1.039 and time.monotonic() < deadline:
+            tel = fc.wait(0.0)
+        assert tel.t == pytest.approx(1.04) and np.isfinite(tel.q_wb).all()
+        assert not np.allclose(tel.q_wb, q_good) and tel.p_world[1] == pytest.approx(3.0)
+    finally:
+        fc.close()
+        far.close()

@@ -45,6 +45,28 @@ __all__ = ["MavlinkFlight"]
 _MAV_COMP_ID_ONBOARD_COMPUTER = 191
 
 
+#: the telemetry messages the state is built from, and their numeric fields
+_STATE_FIELDS = {"ATTITUDE_QUATERNION": ("q1", "q2", "q3", "q4", "rollspeed", "pitchspeed",
+                                         "yawspeed"),
+                 "LOCAL_POSITION_NED": ("x", "y", "z", "vx", "vy", "vz"),
+                 "ACTUATOR_CONTROL_TARGET": ("controls",)}
+
+
+def _usable(msg, kind: str) -> bool:
+    """True when every field the state uses is finite (and a quaternion is not ~zero)."""
+    vals = []
+    for f in _STATE_FIELDS[kind]:
+        v = getattr(msg, f, None)
+        vals.extend(v[:4] if isinstance(v, (list, tuple)) else [v])
+    try:
+        a = np.asarray(vals, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    if not np.all(np.isfinite(a)):
+        return False
+    return kind != "ATTITUDE_QUATERNION" or float(np.linalg.norm(a[:4])) > 0.5
+
+
 def _kill(proc: subprocess.Popen, err_file=None) -> None:
     if proc.poll() is None:
         proc.kill()
@@ -87,6 +109,8 @@ class MavlinkFlight(FlightInterface):
         self._acks: dict[int, int] = {}
         self.statustexts: list[str] = []
         self.heartbeats_in = 0
+        #: telemetry messages dropped for a non-finite field or a zero quaternion
+        self.dropped_messages = 0
         self._att = self._pos = self._act = None
         self._t_att = self._t_pos = self._t_act = -math.inf
         self._range_m = math.nan
@@ -202,6 +226,11 @@ class MavlinkFlight(FlightInterface):
     def _handle(self, msg) -> None:
         kind = msg.get_type()
         m = self._m
+        if kind in _STATE_FIELDS and not _usable(msg, kind):
+            # a NaN (or a zero quaternion) is dropped, never kept as the latest state: the
+            # previous good message stands until the next good one
+            self.dropped_messages += 1
+            return
         if kind == "ATTITUDE_QUATERNION":
             self._att = msg
             self._t_att = msg.time_boot_ms / 1000.0

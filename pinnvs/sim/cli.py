@@ -24,7 +24,30 @@ import numpy as np
 
 from ..logs import sidecar_path
 
-__all__ = ["add_arguments", "run", "summarize"]
+__all__ = ["add_arguments", "run", "summarize", "ENVELOPE", "check_envelope"]
+
+#: the simulator's envelope for the command line: argument -> (low, high, unit). Outside it
+#: the flight is not one the simulator and its controller are built for: below 0.5 m the
+#: downward camera loses the marker and the ground effect dominates; above 20 m the marker is
+#: a few pixels; faster than 3 m/s the AGV outruns the tracking controller's tilt limit; the
+#: log rate divides the 50 Hz outer loop.
+ENVELOPE = {"duration": (0.1, 600.0, "s"), "altitude": (0.5, 20.0, "m"),
+            "speed": (0.0, 3.0, "m/s"), "radius": (0.1, 20.0, "m"),
+            "log_hz": (0.5, 50.0, "Hz")}
+
+
+def check_envelope(args: argparse.Namespace) -> str | None:
+    """Why the arguments are outside :data:`ENVELOPE` (``None``: they are inside)."""
+    for key, (lo, hi, unit) in ENVELOPE.items():
+        v = getattr(args, key)
+        flag = "--" + key.replace("_", "-")
+        if not (isinstance(v, (int, float)) and np.isfinite(v) and lo <= v <= hi):
+            return f"{flag} must be a finite number in [{lo:g}, {hi:g}] {unit}, got {v!r}"
+    n = 50.0 / args.log_hz
+    if abs(n - round(n)) > 1e-9:
+        return (f"--log-hz {args.log_hz:g} must divide the 50 Hz outer loop (50, 25, 10, 5, 2, "
+                f"1, 0.5 Hz ...)")
+    return None
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -67,6 +90,10 @@ def run(args: argparse.Namespace) -> int:
 
     if not str(args.out).lower().endswith((".parquet", ".csv")):
         print(f"error: --out must end in .parquet or .csv, got {args.out}", file=sys.stderr)
+        return 2
+    why = check_envelope(args)
+    if why:
+        print(f"error: {why}; nothing was flown", file=sys.stderr)
         return 2
     out = Path(args.out)
     sidecar = sidecar_path(out)
