@@ -1,0 +1,335 @@
+"""The receding-horizon NMPC as a simulator :class:`~pinnvs.control.base.Controller`.
+
+Each outer-loop tick (50 Hz):
+
+1. **the ADVS state** from the observation alone (:class:`pinnvs.measured.ADVSStateEstimator`:
+   pixels, causal pixel rates, height from the range sensor, Euler angles and rates);
+2. **the desired image** (:func:`~.problem.desired_state`): the marker centred at the desired
+   height with its current shape, the yaw held at its first value;
+3. **one solve** over the current horizon (:class:`~.horizon.AdaptiveHorizon` when given,
+   Eqs. 22-23; fixed otherwise): the real-time iteration (:class:`~.rti.RTISolver`, default)
+   or IPOPT to convergence (:class:`~.ipopt.IpoptSolver`, the reference), warm-started from the
+   shifted previous plan;
+4. **the command** from the plan's first input ``u_0 = [u_z, u_x, u_y, u_phi, u_theta, u_psi]``.
+
+How ``u_0`` becomes a :class:`~pinnvs.control.base.Command`: the model's ``u_x, u_y, u_z`` are
+Eq. 4's *auxiliary* inputs, a world-frame force, while a quadrotor makes force only along its
+body z. Eq. 4 is the feedback-linearised outer loop of a cascade: the force is realised by
+tilting, ``[u_x, u_y, u_z] = u_T R(phi_d, theta_d, psi) e_3`` (inverted by
+:func:`pinnvs.nominal.thrust_from_auxiliary` inside
+:func:`pinnvs.control.pid.thrust_attitude_from_acceleration`). So the NMPC sends the collective
+thrust (the force's projection on the current body z) and the attitude ``(phi_d, theta_d)``
+that points the thrust along the planned force, with the yaw of the plan's next state
+``psi_1`` and its rate as feed-forward; the 250 Hz attitude loop (Section VI-A's inner loop)
+makes the moments. The plan's torques ``u_phi, u_theta, u_psi`` are not sent: in the nominal
+model the Euler angles do not move the image (Eq. 10), so the planned torques only regulate
+the model's own attitude and cannot produce the tilt the planned force needs; sending them
+as moments would leave the vehicle level and the force unmade.
+
+**The level camera.** The nominal model (Eq. 10) has a camera that translates but does not
+turn: tilting moves no pixel. A real camera fixed to the body turns with it, and tilting by
+``dtheta`` shifts the image by about ``f dtheta`` (250 px/rad here): the first flights with raw
+pixels saw pixel rates of 140 px/s from the roll the NMPC itself commanded, read them as the
+target running away, and lost it within 0.3 s. So the controller hands the model the pixels of
+a *virtual level camera* (:func:`level_camera_pixels`: each corner's ray rotated by the
+attitude at the frame's time into a camera with the same yaw and no roll or pitch), and their
+rate by the same causal difference at frame times as :mod:`pinnvs.measured`; the height, the
+climb rate and the attitude come from :class:`~pinnvs.measured.ADVSStateEstimator`. This is
+the classical "virtual camera" of image-based visual servoing, and it is what makes Eq. 10's
+assumption hold.
+
+**Fallbacks** (a solver failure or a NaN never reaches the motors): a failed solve (an
+exception, ``success`` False, a non-finite input) uses the previous successful plan, shifted
+(its input for this tick), for as long as it lasts; then, or when the state cannot be measured
+(marker not seen, rate not yet defined), the image PID (:class:`~pinnvs.control.pid.ImagePID`,
+updated every tick so that its target filter is current). Every tick is counted by source in
+:attr:`NMPCController.counters`, which :attr:`NMPCController.sidecar_info` hands to the
+flight log's sidecar; :meth:`NMPCController.history_arrays` has the per-tick record (horizon,
+cost, contraction factor, solve time, slack).
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import mujoco
+import numpy as np
+
+from collections import deque
+
+from ...camera import project
+from ...frames import R_BODY_CAM_NOMINAL
+from ...learn.base import DiscreteModel, NominalADVSModel
+from ...measured import ADVSStateEstimator
+from ..base import Command, Controller, Observation
+from ..pid import ImagePID, thrust_attitude_from_acceleration
+from .ipopt import IpoptSolver
+from .problem import MPCProblem, Plan, desired_state
+from .rti import RTISolver
+
+__all__ = ["NMPCController", "SOURCES", "DEFAULT_H_OFFSET_M", "level_camera_pixels",
+           "LevelCamera"]
+
+#: where a tick's command came from (the keys of :attr:`NMPCController.counters`)
+SOURCES = ("solver", "shifted_plan", "pid_no_state", "pid_fallback")
+
+#: vehicle altitude minus the camera's height above the marker [m]: the AGV's deck (0.30 m,
+#: the marker plane) plus the camera mount 6 cm below the centre of mass (the drawings)
+DEFAULT_H_OFFSET_M = 0.36
+
+
+def level_camera_pixels(uv_px: np.ndarray, R_world_body: np.ndarray, f_px: float,
+                        R_body_cam: np.ndarray = R_BODY_CAM_NOMINAL) -> np.ndarray:
+    """Pixels ``(n, 2)`` [px] the points seen at ``uv_px (n, 2)`` would have in a level camera.
+
+    The level camera has the body camera's mount turned by the body's yaw only:
+    ``R_wv = Rz(psi) R_bc``; a pixel's ray ``d_c = (u/f, v/f, 1)`` is ``R_wb R_bc d_c`` in the
+    world and ``R_wv^T R_wb R_bc d_c`` in the level camera, projected with the same ``f``.
+    (The mount's 6 cm lever arm is neglected: a 0.02 % depth change at 4 m.)
+    """
+    R = np.asarray(R_world_body, dtype=float)
+    psi = math.atan2(R[1, 0], R[0, 0])
+    c, s = math.cos(psi), math.sin(psi)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    Rbc = np.asarray(R_body_cam, dtype=float)
+    M = Rbc.T @ Rz.T @ R @ Rbc                  # camera rays -> level-camera rays
+    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+    rays = np.column_stack([uv / f_px, np.ones(len(uv))])
+    return project(rays @ M.T, f_px).reshape(-1, 2)
+
+
+class LevelCamera:
+    """The level-camera pixels ``r`` (2n,) and their causal rate ``r_dot`` [px/s] at frame
+    times (the 2-point backward difference of :mod:`pinnvs.measured`), from observations.
+
+    Args:
+        n_points: points used (the marker's first n corners); f_px: focal length [px];
+        max_frame_gap_s: the longest gap between two frames that still gives a rate [s].
+    """
+
+    def __init__(self, n_points: int, f_px: float, max_frame_gap_s: float = 0.1,
+                 history_s: float = 0.5, rate_hz: float = 50.0):
+        self.n, self.f_px, self.max_gap = int(n_points), float(f_px), float(max_frame_gap_s)
+        self._maxlen = int(history_s * rate_hz) + 2
+        self.reset()
+
+    def reset(self) -> None:
+        self._hist: deque = deque(maxlen=self._maxlen)   # (t, R_wb)
+        self._image_t: float | None = None
+        self.r: np.ndarray | None = None
+        self.r_dot: np.ndarray | None = None
+
+    def _R_at(self, t: float) -> np.ndarray:
+        for th, R in reversed(self._hist):
+            if th <= t + 1e-9:
+                return R
+        return self._hist[0][1]
+
+    def update(self, obs: Observation, R_wb: np.ndarray) -> None:
+        self._hist.append((float(obs.t), R_wb))
+        image_t = float(obs.image_t)
+        if self._image_t is not None and image_t <= self._image_t:
+            return                                   # the same frame again: hold
+        uv = np.asarray(obs.uv_px, dtype=float).reshape(-1, 2)
+        seen = bool(obs.visible) and bool(np.all(np.isfinite(uv[:self.n])))
+        if not seen:
+            self.r = self.r_dot = None
+        else:
+            try:
+                r = level_camera_pixels(uv[:self.n], self._R_at(image_t), self.f_px).ravel()
+            except ValueError:                       # a ray above the level camera's horizon
+                r = None
+            dt = math.nan if self._image_t is None else image_t - self._image_t
+            if r is not None and self.r is not None and 0.0 < dt <= self.max_gap:
+                self.r_dot = (r - self.r) / dt
+            else:
+                self.r_dot = None
+            self.r = r
+        self._image_t = image_t
+
+
+class NMPCController(Controller):
+    """Monotonically weighted NMPC (Section IV) tracking the marker (module docstring).
+
+    Args:
+        model: the prediction model (default: the nominal ADVS model of Eq. 15, "paper").
+        solver: ``"rti"`` (real-time iteration) or ``"ipopt"`` (converged reference), or a
+            solver object with ``solve(eta0, eta_d, N, warm) -> Plan``.
+        N: fixed horizon [steps] when ``horizon`` is None (default 25 = 0.5 s at 20 ms).
+        horizon: an :class:`~.horizon.AdaptiveHorizon` (Eqs. 22-23) or None.
+        altitude_m: tracking altitude of the vehicle [m] (world z).
+        h_des_m: desired camera height above the marker [m] (default
+            ``altitude_m - DEFAULT_H_OFFSET_M``).
+        problem_kw: keywords of :class:`~.problem.MPCProblem` (weighting, Q, R, m, ...).
+        tilt_max_rad: tilt limit of the attitude setpoint [rad].
+        derivatives: the RTI's model-derivative backend (``"auto"``, ``"compiled"``,
+            ``"casadi"``).
+        rate_hz: outer-loop rate [Hz]; the step ``T_s`` is its inverse.
+    """
+
+    name = "nmpc"
+
+    def __init__(self, model: DiscreteModel | None = None, solver="rti", N: int = 25,
+                 horizon=None, altitude_m: float = 4.0, h_des_m: float | None = None,
+                 problem_kw: dict | None = None, tilt_max_rad: float = math.radians(35.0),
+                 derivatives: str = "auto", rate_hz: float = 50.0):
+        self.model = model if model is not None else NominalADVSModel("paper")
+        self.rate_hz = float(rate_hz)
+        self.problem = MPCProblem(self.model, T_s=1.0 / self.rate_hz, N=N, **(problem_kw or {}))
+        if isinstance(solver, str):
+            if solver == "rti":
+                solver = RTISolver(self.problem, derivatives)
+            elif solver == "ipopt":
+                solver = IpoptSolver(self.problem)
+            else:
+                raise ValueError(f"solver must be 'rti', 'ipopt' or a solver object, got {solver!r}")
+        self.solver = solver
+        self.solver_name = getattr(solver, "__class__", type(solver)).__name__
+        self.horizon = horizon
+        self.altitude_m = float(altitude_m)
+        self.h_des_m = float(altitude_m - DEFAULT_H_OFFSET_M if h_des_m is None else h_des_m)
+        if not self.h_des_m > 0:
+            raise ValueError(f"h_des_m [m] must be > 0, got {self.h_des_m!r}")
+        self.tilt_max_rad = float(tilt_max_rad)
+        self.estimator = ADVSStateEstimator(self.model.layout.n_points,
+                                            params=self.problem.params)
+        self.level = LevelCamera(self.model.layout.n_points, self.problem.params.camera.f_px,
+                                 rate_hz=self.rate_hz)
+        self.pid = ImagePID(altitude_m=altitude_m, rate_hz=self.rate_hz)
+        self.reset()
+
+    # --- Controller interface --------------------------------------------------------------
+    def reset(self) -> None:
+        self.estimator.reset()
+        self.level.reset()
+        self.pid.reset()
+        if hasattr(self.solver, "reset"):
+            self.solver.reset()
+        if self.horizon is not None:
+            self.horizon.reset()
+        self.plan: Plan | None = None       # last successful plan
+        self._plan_age = 0                  # ticks since it was made
+        self._yaw_hold: float | None = None
+        self.counters = {s: 0 for s in SOURCES}
+        self.counters["solver_failures"] = 0
+        self.history: list[dict] = []
+
+    @property
+    def N_now(self) -> int:
+        """The horizon the next solve uses [steps]."""
+        return self.horizon.n if self.horizon is not None else self.problem.N
+
+    def _solve(self, eta: np.ndarray, eta_d: np.ndarray, N: int) -> Plan | None:
+        try:
+            if isinstance(self.solver, RTISolver):
+                warm = None if self.plan is None else self.plan.shifted(N)
+                plan = self.solver.solve(eta, eta_d, N, warm)
+            else:
+                warm = None if self.plan is None else self.plan.shifted(N)
+                plan = self.solver.solve(eta, eta_d, N=N, warm=warm)
+        except Exception as exc:    # noqa: BLE001 - any solver failure falls back
+            return Plan(np.empty((0, 0)), np.empty((0, 0)), math.nan, math.nan, False,
+                        {"error": f"{type(exc).__name__}: {exc}"})
+        return plan
+
+    def _usable(self, plan: Plan | None) -> bool:
+        if plan is None or not plan.success or plan.U.size == 0:
+            return False
+        u0 = plan.U[0]
+        return bool(np.all(np.isfinite(plan.U)) and np.all(np.isfinite(plan.X))
+                    and np.all(u0 >= self.problem.u_lo - 1e-9)
+                    and np.all(u0 <= self.problem.u_hi + 1e-9) and math.isfinite(plan.J))
+
+    def update(self, obs: Observation) -> Command:
+        pid_cmd = self.pid.update(obs)      # always: its target filter stays current
+        eta = self.estimator.update(obs)
+        R_wb = np.empty(9)
+        mujoco.mju_quat2Mat(R_wb, np.asarray(obs.q_wb, dtype=float))
+        R_wb = R_wb.reshape(3, 3)
+        lay = self.problem.layout
+        self.level.update(obs, R_wb)
+        valid = self.level.r is not None and self.level.r_dot is not None
+        if valid:
+            eta[lay.r], eta[lay.r_dot] = self.level.r, self.level.r_dot
+        if self._yaw_hold is None:
+            self._yaw_hold = float(eta[lay.euler][2])
+        rec = {"t": float(obs.t), "N": self.N_now, "J": math.nan, "kappa": math.nan,
+               "solve_ms": math.nan, "slack": math.nan, "source": ""}
+        if not (valid and np.all(np.isfinite(eta))):
+            self.counters["pid_no_state"] += 1
+            rec["source"] = "pid_no_state"
+            self.history.append(rec)
+            return pid_cmd
+        eta_d = desired_state(eta, lay, self.h_des_m, self._yaw_hold)
+        N = self.N_now
+        t0 = time.perf_counter()
+        plan = self._solve(eta, eta_d, N)
+        rec["solve_ms"] = 1e3 * (time.perf_counter() - t0)
+        if self._usable(plan):
+            self.plan, self._plan_age = plan, 0
+            u0, x1 = plan.U[0], plan.X[1]
+            self.counters["solver"] += 1
+            rec.update(source="solver", J=plan.J, slack=plan.slack_max)
+            if self.horizon is not None:
+                self.horizon.update(plan.J)
+                rec["kappa"] = self.horizon.kappa
+        else:
+            self.counters["solver_failures"] += 1
+            if self.horizon is not None:
+                self.horizon.update(math.nan)
+            self._plan_age += 1
+            if self.plan is not None and self._plan_age < self.plan.N:
+                u0, x1 = self.plan.U[self._plan_age], self.plan.X[self._plan_age + 1]
+                self.counters["shifted_plan"] += 1
+                rec["source"] = "shifted_plan"
+            else:
+                self.plan = None
+                self.counters["pid_fallback"] += 1
+                rec["source"] = "pid_fallback"
+                self.history.append(rec)
+                return pid_cmd
+        self.history.append(rec)
+        return self.command_from_input(u0, x1, R_wb, obs)
+
+    def command_from_input(self, u: np.ndarray, x_next: np.ndarray, R_wb: np.ndarray,
+                           obs: Observation) -> Command:
+        """Thrust and attitude setpoint for the planned input ``u`` (module docstring)."""
+        prm = obs.params
+        m, g = prm.mass_kg, prm.g_mps2
+        lay = self.problem.layout
+        a_des = (u[1] / m, u[2] / m, u[0] / m - g)
+        psi_sp = float(x_next[lay.euler][2])
+        thrust, q_des = thrust_attitude_from_acceleration(a_des, psi_sp, R_wb, prm,
+                                                          self.tilt_max_rad)
+        return Command(thrust_N=thrust, q_des_wb=q_des,
+                       yaw_rate_des=float(x_next[lay.euler_rates][2]),
+                       info={"u_nmpc": np.asarray(u, dtype=float)})
+
+    # --- what the log keeps ----------------------------------------------------------------
+    @property
+    def sidecar_info(self) -> dict:
+        """Counters for the flight log's sidecar: ticks by command source, solver failures,
+        the solver, the horizon range used, the largest slack and the solve times."""
+        h = self.history_arrays()
+        ok = h["source"] == "solver"
+        ms = h["solve_ms"][np.isfinite(h["solve_ms"])]
+        return {"nmpc": {
+            "solver": self.solver_name, "model": getattr(self.model, "name", "model"),
+            "weighting": self.problem.weighting, "m": self.problem.m,
+            "ticks": {k: int(v) for k, v in self.counters.items()},
+            "horizon_min": int(h["N"][ok].min()) if ok.any() else None,
+            "horizon_max": int(h["N"][ok].max()) if ok.any() else None,
+            "slack_max": float(np.nanmax(h["slack"])) if ok.any() else None,
+            "solve_ms_median": float(np.median(ms)) if ms.size else None,
+            "solve_ms_p99": float(np.percentile(ms, 99)) if ms.size else None,
+        }}
+
+    def history_arrays(self) -> dict[str, np.ndarray]:
+        """Per tick: ``t`` [s], ``N`` [steps], ``J`` (J*), ``kappa`` (Eq. 22), ``solve_ms``,
+        ``slack`` and ``source`` (one of :data:`SOURCES`)."""
+        keys = ("t", "N", "J", "kappa", "solve_ms", "slack", "source")
+        out = {k: np.array([r[k] for r in self.history]) for k in keys}
+        if not self.history:
+            out = {k: np.array([], dtype=float) for k in keys}
+            out["source"] = np.array([], dtype=str)
+        return out
