@@ -343,6 +343,9 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
         "max_rotor_thrust": params.max_rotor_thrust_N,
         "effects": ([str(e) for e in fx] if record_effects else "hidden"),
     }
+    ctrl_info = getattr(ctrl, "sidecar_info", None)
+    if ctrl_info:   # a controller's own counters (e.g. the NMPC's fallbacks), JSON-ready
+        meta["controller_info"] = ctrl_info
     log = FlightLog(df, meta)
     if arr_true is not None:
         log.truth = FlightLog(_log_frame(arr_true), dict(meta))  # type: ignore[attr-defined]
