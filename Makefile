@@ -69,8 +69,11 @@ test-nb: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks
 
-# Full size: every chapter executed with PINNVS_QUICK=0 (later chapters run their experiments).
+# Full size: the paper's experiment grids on Dask into build/experiments (resumable: run it
+# again after an interruption and only what is missing is computed; SCHEDULER=tcp://host:8786
+# runs them on a cluster), then every chapter executed with PINNVS_QUICK=0.
 reproduce: $(STAMP)
+	PINNVS_QUICK=0 $(BIN)/python -m pinnvs reproduce --full $(if $(SCHEDULER),--scheduler $(SCHEDULER))
 	$(MAKE) book QUICK=0
 
 clean:

@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("pinnvs.sim.cli", "fly the MuJoCo simulator and write a flight log"),
     "diagnose": ("pinnvs.diagnose.cli", "compare a model with a flight log and name what is missing"),
     "autopilot": ("pinnvs.px4.autopilot", "a PX4-like autopilot on MAVLink/UDP 127.0.0.1 flying the simulator"),
+    "reproduce": ("pinnvs.experiments.cli", "run the paper's experiment grids (Section VI) on Dask into the result store"),
 }
 
 

@@ -1,0 +1,85 @@
+"""The paper's grids and arithmetic, Fig. 7's data-factor bisection, the reproduce command."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from pinnvs.cli import main
+from pinnvs.experiments.datafactor import data_factor
+from pinnvs.experiments.paper import (ITEMS, PRINTED, FOCAL_SCALE_70, arithmetic_checks,
+                                      flight_duration_s, grid)
+
+
+def test_every_grid_is_valid_and_quick_is_smaller():
+    for item in ITEMS:
+        q, f = grid(item, True), grid(item, False)
+        assert 0 < len(q) < len(f) or item == "fig4"
+        assert len(set(f)) == len(f)                       # no duplicate specs
+        assert all(s.quick for s in q) and not any(s.quick for s in f)
+    t2 = grid("table2", False)
+    assert {s.epsilon for s in t2} == set(PRINTED["table2"]["epsilon"])
+    assert {s.reference for s in t2} == {"pid"}                 # Table II: against the PID
+    assert {s.reference for s in grid("table4", False)} == {"nmpc"}
+    assert {s.focal_scale for s in grid("table4", False)} == {FOCAL_SCALE_70}
+    assert {(s.speed_mps, s.radius_m) for s in grid("table5", False)} == \
+        {(v, r) for v in (0.5, 0.75, 1.0, 1.25, 1.5) for r in (1.0, 1.5, 2.0, 2.5)}
+    with pytest.raises(ValueError, match="unknown item 'table9'"):
+        grid("table9", True)
+
+
+def test_flights_cover_a_lap_after_the_transient():
+    # the cardioid of radius 2.5 m is 8 R = 20 m long: 40 s at 0.5 m/s, plus 2 s
+    assert flight_duration_s("cardioid", 2.5, 0.5, quick=False) == pytest.approx(42.0, abs=0.1)
+    assert flight_duration_s("circle", 1.0, 1.5, quick=False) == 22.0   # at least 20 s
+
+
+def test_paper_arithmetic():
+    checks = {c.claim: c for c in arithmetic_checks()}
+    c = checks["PINN reduces %DTW against KNODE-MPC at eps = 1 by 53.23 %"]
+    assert c.recomputed == pytest.approx(100 * (21.88 - 10.28) / 21.88) and not c.holds
+    assert checks["42.14 % more accurate than GP-MPC (circle, 70 % camera uncertainty)"].holds
+    assert checks["15.85 % more accurate than KNODE-MPC (circle)"].holds
+    # contribution 3: the numbers are Table V's circle column, with the names swapped
+    assert not checks["43.82 % more accurate than KNODE-MPC (as printed)"].holds
+    assert checks["43.82 %: the same figure against GP-MPC"].holds
+    assert checks["14.57 %: the same figure against KNODE-MPC"].holds
+    means = [c for k, c in checks.items() if k.startswith("Table VII average")]
+    assert len(means) == 5 and all(c.holds for c in means)
+    assert checks["97 % more data on average (conclusion)"].recomputed == pytest.approx(97.5)
+    less = checks["65 % less labelled data (abstract): K = 65 % more data means the PINN "
+                  "needs 1 / 1.65 of it"]
+    assert less.recomputed == pytest.approx(100 * (1 - 1 / 1.65)) and not less.holds
+    assert checks["nearly 10x faster than Tube MPC (means)"].recomputed == \
+        pytest.approx(9.53 / 0.637)
+    assert not checks["nearly 10x faster than Tube MPC (means)"].holds
+    assert checks["nearly 10x: the mean of the two mean ratios"].holds
+
+
+def test_data_factor_recovers_a_closed_form():
+    # %DTW(N) = a + b / N falls with N; the target is met from N* = b / (target - a)
+    a, b = 20.0, 2.0e5
+    target = a + b / 6600.0                     # N* = 6600: K = 65 %
+    calls = []
+
+    def pct(n):
+        calls.append(n)
+        return a + b / n
+    res = data_factor(pct, target, n0=4000, rel_tol=0.01)
+    assert 6600 <= res.n_star <= 6600 * 1.01
+    assert res.K_percent == pytest.approx(65.0, abs=1.1)
+    assert len(calls) <= 1 + 1 + math.ceil(math.log2(math.log(2) / math.log(1.01))) + 1
+    assert data_factor(pct, a + b / 3000.0).K_percent == 0.0      # already as good
+    never = data_factor(pct, a - 1.0, n_max=32000)
+    assert never.K_percent == math.inf and never.n_star is None
+    with pytest.raises(ValueError, match="n0 <= n_max"):
+        data_factor(pct, target, n0=10, n_max=5)
+
+
+def test_reproduce_lists_what_it_cannot_run(tmp_path, capsys):
+    assert main(["reproduce", "--quick", "--list", "--store", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    for item in ITEMS:
+        assert item in out
+    assert main(["reproduce", "--only", "table9", "--store", str(tmp_path)]) == 2
+    assert "unknown item(s) table9" in capsys.readouterr().err
