@@ -42,6 +42,10 @@ bibtex_bibfiles:
   - references.bib
 
 sphinx:
+  # book/_ext/bibliography_refresh.py: the bibliography page follows new citations in an
+  # incremental build (named in `extensions` below, which replaces jupyter-book's list).
+  local_extensions:
+    bibliography_refresh: _ext
   config:
     # jupyter-book's default extensions, less sphinx_thebe: it declares `const THEBE_JS_URL`
     # twice per page (its init runs on each env-before-read-docs, and myst-nb fires that twice:
@@ -59,6 +63,7 @@ sphinx:
       - sphinx_book_theme
       - sphinx-mathjax-offline
       - sphinxcontrib.bibtex
+      - bibliography_refresh
     bibtex_reference_style: author_year
     # No script from outside _build/html: MathJax comes from sphinx-mathjax-offline, and
     # myst-nb must not add require.js / jupyter-widgets from a CDN.
