@@ -64,7 +64,7 @@ from ...measured import ADVSStateEstimator
 from ..base import Command, Controller, Observation
 from ..pid import ImagePID, thrust_attitude_from_acceleration
 from .ipopt import IpoptSolver
-from .problem import MPCProblem, Plan, desired_state
+from .problem import TILT_MAX_RAD, MPCProblem, Plan, desired_state
 from .rti import RTISolver
 
 __all__ = ["NMPCController", "SOURCES", "DEFAULT_H_OFFSET_M", "level_camera_pixels",
@@ -171,7 +171,7 @@ class NMPCController(Controller):
 
     def __init__(self, model: DiscreteModel | None = None, solver="rti", N: int = 25,
                  horizon=None, altitude_m: float = 4.0, h_des_m: float | None = None,
-                 problem_kw: dict | None = None, tilt_max_rad: float = math.radians(35.0),
+                 problem_kw: dict | None = None, tilt_max_rad: float = TILT_MAX_RAD,
                  derivatives: str = "auto", rate_hz: float = 50.0):
         self.model = model if model is not None else NominalADVSModel("paper")
         self.rate_hz = float(rate_hz)

@@ -74,7 +74,7 @@ class IpoptSolver:
         w = ca.vertcat(ca.vec(X), ca.vec(U), ca.vec(S))
         opts = {"expand": True, "print_time": False, "ipopt.print_level": 0,
                 "ipopt.sb": "yes", "ipopt.tol": self.tol, "ipopt.max_iter": self.max_iter,
-                "ipopt.hessian_approximation": "exact"}
+                "ipopt.hessian_approximation": "exact", "ipopt.bound_relax_factor": 0.0}
         for k, v in self.options.items():
             opts[k if "." in k or k in ("expand", "print_time") else f"ipopt.{k}"] = v
         solver = ca.nlpsol(f"mpc_ipopt_N{N}", "ipopt",

@@ -34,7 +34,10 @@ Decisions the paper leaves open (or prints in a form that cannot be used), made 
   :func:`default_input_excursions`).
 * **U** is a box (:func:`input_bounds`): ``u_z`` from ``0`` to ``u_z_max`` and
   ``|u_x|, |u_y| <= u_xy_max`` with ``u_z_max^2 + 2 u_xy_max^2 <= (4 f_max)^2`` so that every
-  point of the box is a force the rotors can make; ``u_xy_max = m g tan(35 deg)``. Torques from
+  point of the box is a force the rotors can make; ``u_xy_max = m g tan(20 deg)``
+  (:data:`TILT_MAX_RAD`: the field-of-view bound is on the level camera the model sees, and
+  the real camera tilts with the body, moving the image by ``f tan(tilt)``; with 35 deg a
+  start 0.94 m off the marker lost it within 0.12 s). Torques from
   the rotors' differential thrust about hover, ``2 a min(f_hover, f_max - f_hover)`` (roll,
   pitch; ``a`` = arm / sqrt 2) and ``4 k_m min(f_hover, f_max - f_hover)`` (yaw).
 * **X** is soft (hard state bounds can make the problem infeasible from a state already
@@ -60,7 +63,7 @@ from ...params import CAMERA, TABLE_I, CameraParams, MultirotorParams
 
 __all__ = ["MPCProblem", "WEIGHTINGS", "stage_weights", "input_bounds", "hover_input",
            "bryson", "DEFAULT_STATE_EXCURSIONS", "default_input_excursions", "desired_state",
-           "state_bounds", "Plan"]
+           "state_bounds", "Plan", "TILT_MAX_RAD"]
 
 #: where Eq. 20's ``(i/N)^m`` multiplies: ``"state"`` (Q only, default) or ``"paper"`` (Q and R)
 WEIGHTINGS = ("state", "paper")
@@ -89,7 +92,12 @@ def hover_input(params: MultirotorParams = TABLE_I) -> np.ndarray:
     return np.array([params.mass_kg * params.g_mps2, 0, 0, 0, 0, 0], dtype=float)
 
 
-def input_bounds(params: MultirotorParams = TABLE_I, tilt_max_rad: float = math.radians(35.0)
+#: tilt limit of the box U [rad]: a tilt moves the real camera's image by ``f tan(tilt)`` (91 px
+#: at 20 deg, 175 px at 35 deg) beyond the level camera's field-of-view bound of X
+TILT_MAX_RAD = math.radians(20.0)
+
+
+def input_bounds(params: MultirotorParams = TABLE_I, tilt_max_rad: float = TILT_MAX_RAD
                  ) -> tuple[np.ndarray, np.ndarray]:
     """The box ``U`` on ``[u_z, u_x, u_y, u_phi, u_theta, u_psi]`` [N, N m]: ``(lo, hi)``.
 
