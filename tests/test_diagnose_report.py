@@ -59,34 +59,49 @@ def no_image(two_effect):
     return diagnose(FlightLog(df, meta))
 
 
-def _hand_written_csv(folder: Path, k_drag=0.35, rate_hz=50.0, sigma_v=0.004, seed=1) -> Path:
+def _hand_written_csv(folder: Path, k_drag=0.35, k_z=0.15, rate_hz=50.0, sigma_v=0.004, sigma_w=0.002,
+                      seed=1) -> Path:
     """A rigid body integrated here (Euler, 20 substeps), rocking in roll and pitch, with
-    rotor drag ``-R diag(k, k, 0) R^T v / m``, written as CSV with its sidecar."""
+    rotor drag ``-R diag(k, k, k_z) R^T v / m``, written as CSV with its sidecar. The logged
+    moments are the ones that give the logged rates' one-step change exactly (Euler's
+    equation at the interval's midpoint)."""
     rng = np.random.default_rng(seed)
-    m, g, J = 1.8, 9.81, [0.02, 0.02, 0.035]
+    m, g, J = 1.8, 9.81, np.array([0.02, 0.02, 0.035])
     dt, n, sub = 1.0 / rate_hz, int(16 * rate_hz), 20
-    t = np.arange(n) * dt
-    roll = 0.14 * np.sin(2 * np.pi * 0.27 * t)
-    pitch = 0.11 * np.sin(2 * np.pi * 0.19 * t + 0.7)
-    w_roll, w_pitch = np.gradient(roll, dt), np.gradient(pitch, dt)
+
+    def attitude(t):
+        """Roll, pitch [rad], ``R = R_y(pitch) R_x(roll)`` and body rates [rad/s] at ``t``."""
+        a_r, f_r, a_p, f_p = 0.14, 0.27, 0.11, 0.19
+        roll, pitch = a_r * np.sin(2 * np.pi * f_r * t), a_p * np.sin(2 * np.pi * f_p * t + 0.7)
+        d_roll = a_r * 2 * np.pi * f_r * np.cos(2 * np.pi * f_r * t)
+        d_pitch = a_p * 2 * np.pi * f_p * np.cos(2 * np.pi * f_p * t + 0.7)
+        cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+        R = np.array([[cp, sr * sp, cr * sp], [0, cr, -sr], [-sp, sr * cp, cr * cp]])
+        return roll, pitch, R, np.array([d_roll, d_pitch * cr, -d_pitch * sr])
+
     p, v = np.array([0.0, 0.0, 3.0]), np.zeros(3)
     rows = []
     for k in range(n):
-        cr, sr, cp, sp = np.cos(roll[k]), np.sin(roll[k]), np.cos(pitch[k]), np.sin(pitch[k])
-        R = np.array([[cp, sr * sp, cr * sp], [0, cr, -sr], [-sp, sr * cp, cr * cp]])
-        T = m * g / (cr * cp) + 0.4 * np.sin(2 * np.pi * 0.45 * t[k])
-        rows.append([t[k], *p, *(v + rng.normal(0, sigma_v, 3)), *rotmat_to_quat(R),
-                     w_roll[k], w_pitch[k], 0.0, T, 0.0, 0.0, 0.0])
-        for _ in range(sub):
-            a = R[:, 2] * T / m - np.array([0, 0, g]) \
-                - R @ (np.array([k_drag, k_drag, 0.0]) * (R.T @ v)) / m
+        tk = k * dt
+        roll, pitch, R, w = attitude(tk)
+        w1 = attitude(tk + dt)[3]
+        T = m * g / (np.cos(roll) * np.cos(pitch)) + 0.4 * np.sin(2 * np.pi * 0.45 * tk)
+        w_mid = 0.5 * (w + w1)
+        M = J * (w1 - w) / dt + np.cross(w_mid, J * w_mid)
+        rows.append([tk, *p, *(v + rng.normal(0, sigma_v, 3)), *rotmat_to_quat(R),
+                     *(w + rng.normal(0, sigma_w, 3)), T, *M])
+        for i in range(sub):                  # the command held, the attitude moving
+            Rs = attitude(tk + (i + 0.5) * dt / sub)[2]
+            a = Rs[:, 2] * T / m - np.array([0, 0, g]) \
+                - Rs @ (np.array([k_drag, k_drag, k_z]) * (Rs.T @ v)) / m
             p = p + v * dt / sub
             v = v + a * dt / sub
     cols = ["t", "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz",
             "thrust", "mx", "my", "mz"]
     path = folder / "hand.csv"
     pd.DataFrame(rows, columns=cols).to_csv(path, index=False)
-    (folder / "hand.json").write_text(json.dumps({"mass": m, "inertia": J, "g": g, "dt": dt}))
+    (folder / "hand.json").write_text(json.dumps({"mass": m, "inertia": J.tolist(), "g": g,
+                                                  "dt": dt}))
     return path
 
 
@@ -139,6 +154,12 @@ def _check_page(path: Path, d) -> BeautifulSoup:
     assert verdict is not None and len(verdict.get_text(strip=True)) > 20
     for f in d.significant:
         assert f.name in verdict.get_text()
+    v = getattr(d, "verdict", None)          # the whole-log verdict, where diagnose gives one
+    if v is not None:
+        label = v if isinstance(v, str) else v.verdict
+        assert f"Verdict: {label}" in verdict.find("b").get_text()
+        for r in getattr(v, "reasons", []):
+            assert r in verdict.get_text()
     tables = soup.find_all("table")
     rows = tables[0].find("tbody").find_all("tr")
     assert [r.find_all("td")[1].get_text(strip=True) for r in rows] == [f.name for f in
@@ -146,7 +167,7 @@ def _check_page(path: Path, d) -> BeautifulSoup:
     assert [r.find_all("td")[2].get_text(strip=True) for r in rows] == [f.status for f in
                                                                         d.findings]
     for r, f in zip(rows, d.findings):
-        if f.status in ("cannot tell", "not significant", "ambiguous", "unavailable"):
+        if f.status != "significant":
             assert r.find_all("td")[5].get_text(strip=True), f"{f.name}: no reason given"
         for k in f.std:
             assert f"{k} =" in r.get_text() and "±" in r.get_text()
@@ -231,7 +252,7 @@ def test_hand_written_csv_page(hand_csv):
     # the fitted drag coefficient is in the table with its uncertainty and unit
     row = soup.find_all("table")[0].find("tbody").find("tr").get_text()
     k = d.findings[0].params["k_xy"]
-    assert k == pytest.approx(0.35, rel=0.1) and f"{k:.4g}" in row
+    assert k == pytest.approx(0.35, rel=0.03) and f"{k:.4g}" in row
 
 
 def test_start_up_transient_is_marked_not_setting_the_scale(two_effect):
@@ -284,3 +305,20 @@ def test_page_renders_in_headless_chromium_within_1280_px(two_effect, tmp_path):
     assert np.ptp(right.reshape(-1, 3), axis=0).max() < 3, "content wider than the page"
     assert np.mean(grey[:150, 120:1160] < 100) > 0.002      # the title at the top
     shutil.rmtree(tmp_path / "profile", ignore_errors=True)
+
+
+def test_error_fall_bars_and_notebook_display():
+    """The three-measure bars (chapter 10) from an ErrorFall written here: bar heights are the
+    numbers given, the floor is drawn, the y-axis has the channel's unit; every plotting
+    function's figure shows itself in a notebook as a PNG (``_repr_png_``, no pyplot)."""
+    from pinnvs.diagnose.hidden import ErrorFall
+    fall = ErrorFall("rotational", raw_before=0.4, raw_after=0.1, floor=0.08,
+                     beyond_before=0.39, beyond_after=0.06, true_before=0.38, true_after=0.01)
+    fig = plots.plot_error_fall(fall)
+    ax = fig.axes[0]
+    heights = sorted(round(p.get_height(), 6) for p in ax.patches)
+    assert heights == sorted([0.4, 0.1, 0.39, 0.06, 0.38, 0.01])
+    assert "[rad/s²]" in ax.get_ylabel()
+    assert any(np.allclose(ln.get_ydata(), 0.08) for ln in ax.get_lines())
+    png = Image.open(io.BytesIO(fig._repr_png_()))
+    assert png.format == "PNG" and png.width == 640

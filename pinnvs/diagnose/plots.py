@@ -2,8 +2,8 @@
 
 Every function takes a :class:`~pinnvs.diagnose.explain.Diagnosis` (or an
 :class:`~pinnvs.diagnose.hidden.ErrorFall`) and returns a :class:`matplotlib.figure.Figure`
-made without pyplot (no global state; in a notebook the returned figure is shown once, in a
-script ``fig.savefig(path)``), about 10 in wide (1000 px at the report's 100 dpi), with a
+made without pyplot (:class:`DiagnosisFigure`: no global state; in a notebook the returned
+figure shows itself once, in a script ``fig.savefig(path)``), about 10 in wide (1000 px at the report's 100 dpi), with a
 legend and a unit on every axis:
 
 * :func:`plot_residuals`: the model's one-step residual per component over time, the
@@ -35,7 +35,7 @@ from .compare import error_by_regime, residuals, rms
 from .data import UNSMOOTHED
 from .models import AugmentedModel
 
-__all__ = ["CHANNEL_LABELS", "ERROR_CHANNELS", "robust_limits", "residual_channels",
+__all__ = ["DiagnosisFigure", "CHANNEL_LABELS", "ERROR_CHANNELS", "robust_limits", "residual_channels",
            "plot_residuals", "plot_where_it_fails", "plot_effects", "plot_before_after",
            "plot_error_fall"]
 
@@ -70,8 +70,19 @@ _CHANNEL_COLOURS = {"accel_world": "tab:blue", "alpha_body": "tab:orange",
 _HELD_COLOUR = "#fff3d6"
 
 
-def _figure(height_in: float) -> Figure:
-    return Figure(figsize=(_WIDTH_IN, height_in), layout="constrained")
+class DiagnosisFigure(Figure):
+    """A :class:`matplotlib.figure.Figure` that shows itself in a notebook (``_repr_png_``:
+    made without pyplot, no backend registers it) at the report's resolution."""
+
+    def _repr_png_(self) -> bytes:
+        import io
+        buf = io.BytesIO()
+        self.savefig(buf, format="png", dpi=100)
+        return buf.getvalue()
+
+
+def _figure(height_in: float, width_in: float = _WIDTH_IN) -> Figure:
+    return DiagnosisFigure(figsize=(width_in, height_in), layout="constrained")
 
 
 def robust_limits(y: np.ndarray, band: float = 0.0, lo: float = 1.0, hi: float = 99.0,
@@ -401,7 +412,7 @@ def plot_error_fall(fall, title: str | None = None) -> Figure:
     before = [fall.raw_before, fall.beyond_before, fall.true_before]
     after = [fall.raw_after, fall.beyond_after, fall.true_after]
     x = np.arange(3)
-    fig = Figure(figsize=(6.4, 3.0), layout="constrained")
+    fig = _figure(3.0, width_in=6.4)
     ax = fig.subplots()
     ax.bar(x - 0.2, before, 0.4, label="nominal", color="tab:red")
     ax.bar(x + 0.2, after, 0.4, label="with the effects found", color="tab:blue")

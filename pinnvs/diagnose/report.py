@@ -37,7 +37,7 @@ __all__ = ["render_html", "write_report", "report_figures", "verdict_text"]
 DPI = 100
 
 _STATUS_CLASS = {"significant": "sig", "ambiguous": "amb", "not significant": "ns",
-                 "cannot tell": "ct", "unavailable": "na"}
+                 "cannot tell": "ct", "unavailable": "na", "out of bounds": "na"}
 
 _CSS = """
 body{font-family:-apple-system,"Segoe UI",Helvetica,Arial,sans-serif;margin:0;
@@ -49,7 +49,10 @@ h1{font-size:1.55em;margin:.2em 0 .1em}h2{font-size:1.2em;margin:1.6em 0 .5em;
 .meta{color:#4a5263;font-size:.92em;margin:0 0 .8em}
 .verdict{border-left:6px solid #3b6fb6;background:#eef3fb;padding:.7em 1em;margin:1em 0;
  font-size:1.05em}
-.verdict b{font-size:1.1em}
+.v-ok{border-color:#2e8b57;background:#eaf6ee}.v-part{border-color:#c98a00;background:#fdf4e3}
+.v-bad{border-color:#b03a2e;background:#fbeceb}
+.verdict b{font-size:1.1em}.verdict ul{margin:.3em 0 .2em 1.1em;padding:0}
+.verdict p{margin:.4em 0 0;font-size:.92em;color:#333a48}
 table{border-collapse:collapse;width:100%;font-size:.88em;margin:.4em 0}
 th,td{border-bottom:1px solid #e3e6eb;padding:4px 6px;text-align:left;vertical-align:top}
 th{background:#f0f2f5;font-weight:600}td.num{text-align:right;font-variant-numeric:tabular-nums;
@@ -77,34 +80,43 @@ def _fmt(v: float, digits: int = 4) -> str:
 
 
 # -------------------------------------------------------------------------------------------
-def verdict_text(d) -> tuple[str, str]:
-    """``(headline, detail)`` of the whole-log verdict.
+def verdict_text(d) -> tuple[str, list[str], str]:
+    """``(headline, reasons, detail)`` of the whole-log verdict.
 
-    ``Diagnosis.verdict`` (explained / partly unexplained / not explained by the catalog) is
-    used where the diagnosis has one: a string, or an object with a ``label`` (or ``status``
-    / ``kind``) and a ``reason`` (or ``message`` / ``text``). Otherwise the headline names the
-    effects found and the detail what is left beyond the noise floor per channel."""
+    ``Diagnosis.verdict`` (:mod:`pinnvs.diagnose.verdict`: explained / partly unexplained /
+    not explained by the catalog, with its reasons) is used where the diagnosis has one: an
+    object with a ``verdict`` (or ``label`` / ``status``) string and a ``reasons`` list, or a
+    plain string. The detail names the effects found and what is left beyond the noise
+    floor per channel; without a verdict, the headline is that summary."""
     v = getattr(d, "verdict", None)
     if callable(v):
         v = v()
-    left = _left_beyond_noise(d)
-    if v is not None:
-        if isinstance(v, str):
-            return v, left
-        label = next((getattr(v, a) for a in ("label", "status", "kind", "name", "value")
-                      if isinstance(getattr(v, a, None), str)), str(v))
-        reason = next((getattr(v, a) for a in ("reason", "message", "text", "detail",
-                                                "explanation")
-                       if isinstance(getattr(v, a, None), str)), "")
-        return label, " ".join(x for x in (reason, left) if x)
     sig = d.significant
     if sig:
-        names = ", ".join(f"{f.name} ({100 * f.explained_fraction:.0f} % of the held-out "
-                          f"residual power it acts on)" for f in sig)
-        head = f"{len(sig)} effect{'s' if len(sig) > 1 else ''} of the catalog found: {names}."
+        found = (f"{len(sig)} effect{'s' if len(sig) > 1 else ''} of the catalog found: "
+                 + ", ".join(f"{f.name} ({100 * f.explained_fraction:.0f} % of the held-out "
+                             f"residual power it acts on)" for f in sig) + ".")
     else:
-        head = "No effect of the catalog is significant on this log."
-    return head, left
+        found = "No effect of the catalog is significant on this log."
+    left = _left_beyond_noise(d)
+    if v is None:
+        return found, [], left
+    if isinstance(v, str):
+        return f"Verdict: {v}", [], " ".join(x for x in (found, left) if x)
+    label = next((getattr(v, a) for a in ("verdict", "label", "status")
+                  if isinstance(getattr(v, a, None), str)), None)
+    reasons = getattr(v, "reasons", None)
+    reasons = [str(r) for r in reasons] if isinstance(reasons, (list, tuple)) else []
+    if label is None:
+        text = getattr(v, "text", None)
+        label = text() if callable(text) else str(v)
+    return f"Verdict: {label}", reasons, " ".join(x for x in (found, left) if x)
+
+
+def _verdict_class(headline: str) -> str:
+    h = headline.lower()
+    return ("v-bad" if "not explained" in h else "v-part" if "partly" in h or "unexplained" in h
+            else "v-ok" if "verdict: explained" in h else "")
 
 
 def _left_beyond_noise(d) -> str:
@@ -233,7 +245,8 @@ def render_html(d, log_name: str | None = None, figures=None) -> str:
     from .. import __version__
     figures = report_figures(d) if figures is None else figures
     name, line = _log_summary(d, log_name)
-    head, detail = verdict_text(d)
+    head, reasons, detail = verdict_text(d)
+    why = ("<ul>" + "".join(f"<li>{_esc(r)}</li>" for r in reasons) + "</ul>") if reasons else ""
     figs = []
     for i, (cap, fig) in enumerate(figures, 1):
         figs.append(f"<figure id='fig-{i}'><img alt='Figure {i}' "
@@ -247,7 +260,7 @@ def render_html(d, log_name: str | None = None, figures=None) -> str:
 <body><main>
 <h1>Diagnosis of {_esc(name)}</h1>
 <p class="meta">{_esc(line)}</p>
-<div class="verdict"><b>{_esc(head)}</b><br>{_esc(detail)}</div>
+<div class="verdict {_verdict_class(head)}"><b>{_esc(head)}</b>{why}<p>{_esc(detail)}</p></div>
 <h2>Effects, ranked</h2>
 <p class="note">Each effect of the catalog tried against the residual of the
 {_esc(d.model_before.name)} model. <i>share</i>: the held-out residual power (in the channels
@@ -277,6 +290,9 @@ def _write_atomic(path: Path, text: str) -> None:
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)        # readable as any new file (mkstemp makes 0600)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
