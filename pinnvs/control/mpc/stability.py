@@ -1,0 +1,501 @@
+"""Numerical checks of the adaptive-horizon NMPC's stability (Section IV-C).
+
+The paper states a theorem (the monotonically weighted NMPC of Eq. 21 with the horizon rule of
+Eq. 23 drives the state to the origin) and leaves its proof to a supplement that is not
+available. The book's stability chapter writes the proof; this module checks each of its steps
+on closed loops in which the "plant" *is* the prediction model
+(:class:`~pinnvs.learn.base.NominalADVSModel`), so that the proof's assumptions are the ones
+the loop meets, with the problem of :mod:`.problem` solved to convergence by IPOPT
+(:class:`~.ipopt.IpoptSolver`).
+
+For a plan ``(X, U)`` of horizon ``N`` at ``x`` the stage terms are
+``q_i = |X_i - eta_d|_Q^2``, ``r_i = |U_{i-1} - u_hover|_R^2`` and the slack penalty ``s_i``
+(``i = 1..N``), and ``J = sum_i w_x(i) q_i + w_u(i) r_i + s_i`` (Eq. 20, :func:`stage_terms`).
+The Lyapunov candidate along a loop is ``W_k = V_{N_k}(x_k)``, the optimal cost at the horizon
+in use. The proof bounds ``W_{k+1}`` by the cost of a *candidate* plan at ``x_{k+1}`` built from
+the optimal plan at ``x_k`` (:func:`candidate_cost`), one per case of Eq. 23:
+
+* unchanged ``N``: the shifted plan plus one *tail* step (the best single step from ``X_N``,
+  ``tau = V_1(X_N)``); ``W_{k+1} <= W_k - D_N + tau`` with the monotone weights' decrease
+  ``D_N = sum_j (w(j) - w(j-1)) * terms_j`` (Lemma 1 of the chapter);
+* ``N -> N - 1``: the shifted plan alone, weighted for ``N - 1``: ``W_{k+1} <= W_k - w(1) terms_1``
+  with no condition at all, because ``(i/(N-1))^m <= ((i+1)/N)^m`` (Lemma 2);
+* ``N -> N + 1``: the shifted plan plus two tail steps (Lemma 3).
+
+:func:`closed_loop` runs a loop and records per step the case, ``W``, the candidate's bound,
+``D``, the tails, the contraction factor (Eq. 22) and the relaxed dynamic-programming
+``alpha_k = (W_k - W_{k+1}) / l_k`` with the applied stage cost ``l_k = l(x_{k+1}, u_k)``
+(weights 1). :func:`case_table`, :func:`alpha_by_horizon`, :func:`kappa_bounds` and
+:func:`sample_region` summarise loops for the chapter.
+
+The step used here (``T_s = 0.1 s``) is coarser than the controller's 20 ms so that hundreds
+of converged solves fit in minutes; nothing in the proof depends on the step.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ...augmented import StateLayout, flow_map, r_cam_uav
+from ...params import CAMERA, EXPERIMENT, TABLE_I
+from ...symbolic import NUMPY
+from .horizon import AdaptiveHorizon, contraction_factor
+from .ipopt import IpoptSolver
+from .problem import MPCProblem, Plan, desired_state
+
+__all__ = ["CASES", "stability_problem", "static_target", "initial_state", "stage_terms",
+           "weighted_cost", "candidate_cost", "monotone_decrease", "ClosedLoop", "closed_loop",
+           "case_table", "alpha_by_horizon", "kappa_bounds", "RegionSample", "sample_region",
+           "circle_agv_disturbance", "min_weight_decrease"]
+
+#: the three cases of the proof, by the horizon change from step k to k+1
+CASES = ("decreasing", "unchanged", "increasing")
+
+#: steps with W below this are at the solver's noise floor and are not judged
+W_FLOOR = 1e-7
+
+
+def stability_problem(model=None, T_s: float = 0.1, N: int = 10, weighting: str = "state",
+                      **kw) -> MPCProblem:
+    """The NMPC problem of :mod:`.problem` on the nominal model, at the checks' step.
+
+    Args:
+        model: default :class:`~pinnvs.learn.base.NominalADVSModel` ``("paper")`` with a
+            50 /s RK4 rate (5 sub-steps at 0.1 s).
+        T_s: step [s]; N: the default horizon [steps] (1 s); weighting: Eq. 20's variant.
+        kw: further :class:`~.problem.MPCProblem` arguments.
+    """
+    from ...learn.base import NominalADVSModel
+
+    if model is None:
+        model = NominalADVSModel("paper", rk4_steps_per_s=50.0)
+    return MPCProblem(model, T_s=T_s, N=N, weighting=weighting, **kw)
+
+
+def static_target(problem: MPCProblem, eta0: np.ndarray, h_des_m: float) -> np.ndarray:
+    """The fixed desired state of a loop on the restricted model (a static target).
+
+    In the paper's model (Eq. 10: ``nu_z = 0``) the image only translates: the marker's size and
+    shape in the image never change, so the desired image is the current shape *unscaled*,
+    centred, at height ``h_des_m`` [m] (:func:`~.problem.desired_state` with scale 1).
+    """
+    lay = problem.layout
+    eta0 = np.asarray(eta0, dtype=float)
+    d = desired_state(eta0, lay, h_des_m=float(eta0[lay.h]))   # scale h / h_des = 1
+    d[lay.h] = h_des_m
+    return d
+
+
+def initial_state(layout: StateLayout, offset_px, h_m: float, v_world_mps=(0.0, 0.0, 0.0),
+                  h_des_m: float = EXPERIMENT.altitude_m, f_px: float = CAMERA.f_px,
+                  marker_size_m: float = CAMERA.marker_size_m) -> np.ndarray:
+    """An initial ADVS state ``(4n+8,)`` for the restricted model (level, yaw 0).
+
+    The marker's image at the desired height ``h_des_m`` (a square of side
+    ``f s / h_des`` [px]) moved by ``offset_px = (du, dv)`` [px]; height ``h_m`` [m]; the
+    vehicle's velocity ``v_world_mps`` [m/s] gives ``h_dot = v_z`` and every point's pixel
+    rate ``r_dot = -(f / h) R_cam^UAV v_xy`` (Eq. 10). Attitude and its rates zero.
+    """
+    n = layout.n_points
+    if n != 4:
+        raise ValueError(f"initial_state draws the marker's 4 corners; the layout has n = {n}")
+    half = 0.5 * f_px * marker_size_m / h_des_m
+    corners = np.array([[-half, half], [half, half], [half, -half], [-half, -half]])
+    du, dv = (float(x) for x in offset_px)
+    v = np.asarray(v_world_mps, dtype=float)
+    R = np.asarray(r_cam_uav(NUMPY, 0.0), dtype=float)
+    rdot = -(f_px / h_m) * (R @ v[:2])
+    eta = np.zeros(layout.size)
+    eta[layout.h], eta[layout.h_dot] = h_m, v[2]
+    eta[layout.r] = (corners + [du, dv]).ravel()
+    eta[layout.r_dot] = np.tile(rdot, n)
+    return eta
+
+
+# --- the cost's pieces ------------------------------------------------------------------------
+def stage_terms(problem: MPCProblem, X: np.ndarray, U: np.ndarray, eta_d: np.ndarray):
+    """Unweighted stage terms of a plan: ``(q, r, s)``, each ``(N,)`` for ``i = 1..N``.
+
+    ``q_i = |X_i - eta_d|_Q^2``, ``r_i = |U_{i-1} - u_hover|_R^2``, ``s_i`` the slack penalty
+    of ``X_i`` (dimensionless, Bryson-scaled).
+    """
+    X, U = np.asarray(X, dtype=float), np.asarray(U, dtype=float)
+    ex = X[1:] - eta_d
+    eu = U - problem.u_hover
+    v = problem.violation(X[1:])
+    return (ex * ex @ problem.Q, eu * eu @ problem.R, v * v @ problem.rho_x)
+
+
+def weighted_cost(problem: MPCProblem, terms, N: int | None = None) -> float:
+    """Eq. 20 (plus slack) of stage terms ``(q, r, s)`` under the weights of horizon ``N``
+    (default: as many as there are terms)."""
+    q, r, s = terms
+    wx, wu = problem.weights(len(q) if N is None else N)
+    return float(wx @ q + wu @ r + np.sum(s))
+
+
+def monotone_decrease(problem: MPCProblem, terms) -> float:
+    """``D_N = sum_j (w(j) - w(j-1)) * terms_j`` (``w(0) = 0``): what the shift of the
+    monotone weights takes off the cost (Lemma 1)."""
+    q, r, s = terms
+    N = len(q)
+    wx, wu = problem.weights(N)
+    dwx, dwu = np.diff(np.r_[0.0, wx]), np.diff(np.r_[0.0, wu])
+    ds = np.r_[1.0, np.zeros(N - 1)]
+    return float(dwx @ q + dwu @ r + ds @ s)
+
+
+def min_weight_decrease(N: int, m: int = 3) -> float:
+    """``delta_N = 1 - ((N - 1) / N)^m``: the smallest ``(w(j) - w(j-1)) / w(j)`` of the weights
+    ``(j/N)^m``; with Eq. 20's weights on every term ``D_N >= delta_N V_N``."""
+    return 1.0 - ((N - 1) / N) ** m
+
+
+def candidate_cost(problem: MPCProblem, terms, N_next: int, tails=()) -> float:
+    """Cost at ``x_{k+1}`` of the candidate built from the plan at ``x_k`` (stage terms
+    ``terms``, horizon ``N = len(terms[0])``) for the horizon ``N_next`` in ``{N-1, N, N+1}``.
+
+    The candidate's stages are the plan's stages ``2..N`` (shifted), then ``N_next - N + 1``
+    tail steps, whose stage terms ``(q, r, s)`` are given in ``tails`` (each a triple of
+    scalars, e.g. from the one-step plan from ``X_N``); every stage is weighted with the
+    weights of ``N_next``. The candidate keeps the inputs in ``U`` and the softened state
+    bounds are priced, so it is feasible: ``V_{N_next}(x_{k+1})`` is at most this.
+    """
+    q, r, s = (np.asarray(t, dtype=float)[1:] for t in terms)
+    N = len(terms[0])
+    k = N_next - (N - 1)
+    if k not in (0, 1, 2):
+        raise ValueError(f"N_next = {N_next} must be N - 1, N or N + 1 for N = {N}")
+    if len(tails) != k:
+        raise ValueError(f"the candidate for N_next = {N_next} needs {k} tail step(s), "
+                         f"got {len(tails)}")
+    for t in tails:
+        q = np.r_[q, float(np.sum(t[0]))]
+        r = np.r_[r, float(np.sum(t[1]))]
+        s = np.r_[s, float(np.sum(t[2]))]
+    return weighted_cost(problem, (q, r, s), N_next)
+
+
+# --- closed loops -----------------------------------------------------------------------------
+@dataclass
+class ClosedLoop:
+    """One closed loop (``K`` solves) of the NMPC on the nominal plant.
+
+    Arrays over the solves ``k = 0..K-1`` (``eta`` has ``K + 1`` rows):
+        eta ``(K+1, nx)``, u ``(K, nu)``: states and applied inputs;
+        N ``(K,)``: horizon of solve k; W ``(K,)``: its optimal cost ``V_{N_k}(x_k)``;
+        kappa ``(K,)``: Eq. 22 between solves ``k-1`` and ``k`` (NaN at k = 0);
+        branch ``(K,)``: the branch of Eq. 23 taken after solve k;
+        case ``(K-1,)``: the proof's case for the step ``k -> k+1`` (:data:`CASES`);
+        D ``(K,)``: the monotone decrease ``D_{N_k}(x_k)``; tau1, tau2 ``(K,)``: the tails
+        (NaN where the case needs none); bound ``(K-1,)``: the candidate's cost at
+        ``x_{k+1}`` (an upper bound on ``W_{k+1}``);
+        ell ``(K,)``: the applied stage cost ``l(x_{k+1}, u_k)``;
+        success ``(K,)``: IPOPT converged; iters ``(K,)``.
+    """
+
+    eta: np.ndarray
+    u: np.ndarray
+    N: np.ndarray
+    W: np.ndarray
+    kappa: np.ndarray
+    branch: np.ndarray
+    case: np.ndarray
+    D: np.ndarray
+    tau1: np.ndarray
+    tau2: np.ndarray
+    bound: np.ndarray
+    ell: np.ndarray
+    success: np.ndarray
+    iters: np.ndarray
+    eta_d: np.ndarray
+    info: dict = field(default_factory=dict)
+
+    @property
+    def dW(self) -> np.ndarray:
+        """``W_{k+1} - W_k`` ``(K-1,)``."""
+        return np.diff(self.W)
+
+    @property
+    def alpha(self) -> np.ndarray:
+        """Relaxed DP ``alpha_k = (W_k - W_{k+1}) / l(x_{k+1}, u_k)`` ``(K-1,)``."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return -self.dW / self.ell[:-1]
+
+    @property
+    def judged(self) -> np.ndarray:
+        """Steps ``k -> k+1`` above the solver's noise floor (``W_k > W_FLOOR``) with both
+        solves converged."""
+        return (self.W[:-1] > W_FLOOR) & self.success[:-1] & self.success[1:]
+
+    def error_norm(self) -> np.ndarray:
+        """``|eta_k - eta_d|_Q^2`` over the loop ``(K+1,)``."""
+        return problem_error(self.info["Q"], self.eta, self.eta_d)
+
+    @property
+    def converged(self) -> bool:
+        """The final state is within 1 % of the Bryson excursions of the target
+        (``|x_K - eta_d|_Q^2 < 1e-4``) and every solve converged."""
+        return bool(self.error_norm()[-1] < 1e-4 and self.success.all())
+
+
+def problem_error(Q, eta, eta_d):
+    e = np.asarray(eta) - eta_d
+    return e * e @ np.asarray(Q)
+
+
+def _tail(solver: IpoptSolver, x: np.ndarray, eta_d: np.ndarray) -> Plan:
+    return solver.solve(x, eta_d, N=1)
+
+
+def closed_loop(problem: MPCProblem, solver: IpoptSolver, eta0, eta_d, horizon, steps: int,
+                plant=None, bounds: bool = True, progress: bool = False) -> ClosedLoop:
+    """Run the NMPC for ``steps`` solves from ``eta0`` towards the fixed ``eta_d``.
+
+    Args:
+        problem, solver: the problem and its converged solver.
+        eta0, eta_d: initial and desired state ``(nx,)``.
+        horizon: an :class:`~.horizon.AdaptiveHorizon` (reset here) or a fixed ``int`` [steps].
+        steps: number of solves K.
+        plant: ``plant(k, eta, u) -> eta_next``; default the model itself (the proof's plant).
+        bounds: compute the tails and the candidate bounds (1-2 extra one-step solves a step).
+        progress: a tqdm bar.
+    """
+    from tqdm import tqdm
+
+    eta = np.asarray(eta0, dtype=float).copy()
+    eta_d = np.asarray(eta_d, dtype=float)
+    T = problem.T_s
+    if plant is None:
+        def plant(k, x, u):
+            return np.asarray(problem.model.step(x, u, T), dtype=float)
+    adaptive = isinstance(horizon, AdaptiveHorizon)
+    if adaptive:
+        horizon.reset()
+        N = horizon.n
+    else:
+        N = int(horizon)
+        if N < 2:
+            raise ValueError(f"a fixed horizon needs N >= 2 steps, got {N}")
+    K = int(steps)
+    nx, nu = problem.nx, problem.nu
+    out = {k: np.full(K, np.nan) for k in ("W", "kappa", "D", "tau1", "tau2", "ell")}
+    etas, us = np.empty((K + 1, nx)), np.empty((K, nu))
+    Ns, iters = np.empty(K, int), np.empty(K, int)
+    branch, success = np.empty(K, dtype=object), np.empty(K, bool)
+    bound = np.full(max(K - 1, 0), np.nan)
+    cases = np.empty(max(K - 1, 0), dtype=object)
+    warm, J_prev, terms_prev = None, math.nan, None
+    etas[0] = eta
+    for k in tqdm(range(K), disable=not progress, desc="closed loop"):
+        plan = solver.solve(eta, eta_d, N=N, warm=warm)
+        Ns[k], success[k], iters[k] = N, plan.success, plan.info.get("iters", -1)
+        terms = stage_terms(problem, plan.X, plan.U, eta_d)
+        out["W"][k] = plan.J
+        out["D"][k] = monotone_decrease(problem, terms)
+        out["kappa"][k] = (contraction_factor(J_prev, plan.J)
+                           if k > 0 and math.isfinite(J_prev) else math.nan)
+        if adaptive:
+            N_next = horizon.update(plan.J if plan.success else math.nan)
+            branch[k] = horizon.history[-1].branch
+        else:
+            N_next, branch[k] = N, "fixed"
+        u = plan.U[0]
+        eta_next = plant(k, eta, u)
+        us[k], etas[k + 1] = u, eta_next
+        out["ell"][k] = weighted_cost(problem, stage_terms(
+            problem, np.vstack([eta, eta_next]), u[None, :], eta_d))
+        if k < K - 1:
+            cases[k] = CASES[N_next - N + 1]
+            if bounds:
+                tails = []
+                if N_next >= N:
+                    t1 = _tail(solver, plan.X[-1], eta_d)
+                    out["tau1"][k] = t1.J
+                    tails.append(stage_terms(problem, t1.X, t1.U, eta_d))
+                    if N_next == N + 1:
+                        t2 = _tail(solver, t1.X[-1], eta_d)
+                        out["tau2"][k] = t2.J
+                        tails.append(stage_terms(problem, t2.X, t2.U, eta_d))
+                bound[k] = candidate_cost(problem, terms, N_next, tails)
+        J_prev, terms_prev = plan.J, terms
+        warm = plan.shifted(N_next)
+        eta, N = eta_next, N_next
+    del terms_prev
+    return ClosedLoop(etas, us, Ns, out["W"], out["kappa"], branch, cases, out["D"],
+                      out["tau1"], out["tau2"], bound, out["ell"], success, iters, eta_d,
+                      {"Q": problem.Q.copy(), "T_s": T, "weighting": problem.weighting,
+                       "m": problem.m})
+
+
+# --- summaries ----------------------------------------------------------------------------------
+def _rel_tol(W):
+    return 1e-6 * np.maximum(1.0, np.abs(W))
+
+
+def case_table(loops) -> list[dict]:
+    """Per case of the proof: steps judged, steps where ``W`` decreased, steps where the
+    candidate's bound held (``W_{k+1} <= bound_k`` up to the solver's tolerance), the largest
+    relative change ``max (W_{k+1} - W_k) / W_k`` and the smallest ``alpha_k``."""
+    rows = []
+    for c in CASES:
+        n = dec = held = 0
+        worst, amin = -np.inf, np.inf
+        for L in loops:
+            sel = L.judged & (L.case == c)
+            if not sel.any():
+                continue
+            dW = L.dW[sel]
+            n += int(sel.sum())
+            dec += int(np.sum(dW < 0))
+            b = L.bound[sel]
+            ok = np.isfinite(b)
+            held += int(np.sum(L.W[1:][sel][ok] <= b[ok] + _rel_tol(b[ok])))
+            worst = max(worst, float(np.max(dW / L.W[:-1][sel])))
+            amin = min(amin, float(np.min(L.alpha[sel])))
+        rows.append({"case": c, "steps": n, "decreased": dec, "bound held": held,
+                     "max dW/W": worst if n else math.nan, "min alpha": amin if n else math.nan})
+    return rows
+
+
+def alpha_by_horizon(loops) -> dict[int, dict]:
+    """``{N: {"steps", "min", "median", "kappa_median", "theta_max"}}``: the relaxed DP
+    ``alpha_k`` of the steps solved at horizon ``N`` (judged steps), the median contraction
+    factor there and the largest tail ratio ``theta = tau1 / D`` (unchanged steps)."""
+    acc: dict[int, dict[str, list]] = {}
+    for L in loops:
+        sel = L.judged
+        for k in np.flatnonzero(sel):
+            d = acc.setdefault(int(L.N[k]), {"alpha": [], "kappa": [], "theta": []})
+            d["alpha"].append(L.alpha[k])
+            if np.isfinite(L.kappa[k + 1]) and L.N[k + 1] == L.N[k]:
+                d["kappa"].append(L.kappa[k + 1])
+            if np.isfinite(L.tau1[k]) and L.case[k] == "unchanged":
+                d["theta"].append(L.tau1[k] / L.D[k])
+    return {N: {"steps": len(d["alpha"]), "min": float(np.min(d["alpha"])),
+                "median": float(np.median(d["alpha"])),
+                "kappa_median": float(np.median(d["kappa"])) if d["kappa"] else math.nan,
+                "theta_max": float(np.max(d["theta"])) if d["theta"] else math.nan}
+            for N, d in sorted(acc.items())}
+
+
+def kappa_bounds(fixed_loops: dict[int, list], quantile: float = 0.1, m: int = 3,
+                 n_min: int | None = None) -> dict:
+    """Choose ``(kappa_min, kappa_max)`` from fixed-horizon closed loops (the paper's
+    "determined heuristically by simulation", made a procedure).
+
+    Args:
+        fixed_loops: ``{N: [ClosedLoop, ...]}`` run at fixed horizons ``N``.
+        quantile: the lower quantile of the contraction factors of the safe horizons that
+            becomes ``kappa_min``.
+        m: Eq. 20's exponent; n_min: ``T_min`` (default the shortest safe horizon).
+
+    Returns:
+        ``{"N_safe", "kappa_min", "kappa_max", "per_N"}``: ``N_safe`` the shortest horizon at
+        which every loop converged with ``W`` decreasing at every judged step; ``kappa_min``
+        the ``quantile`` of ``kappa_f`` over the judged steps of the loops at ``N >= N_safe``
+        (slower contraction than a safe horizon shows: lengthen); ``kappa_max`` the
+        ``1 - quantile`` quantile of the same set, raised to at least
+        ``delta_{T_min + 1}`` (:func:`min_weight_decrease`: a shortening is then backed by a
+        contraction the weights alone guarantee); ``per_N`` the per-horizon facts.
+    """
+    per_N, safe = {}, []
+    for N in sorted(fixed_loops):
+        loops = fixed_loops[N]
+        conv = sum(L.converged for L in loops)
+        mono = all(np.all(L.dW[L.judged] < 0) for L in loops)
+        ks = np.concatenate([L.kappa[1:][L.judged] for L in loops]) if loops else np.array([])
+        ks = ks[np.isfinite(ks)]
+        per_N[N] = {"loops": len(loops), "converged": conv, "monotone": mono,
+                    "kappa_q_lo": float(np.quantile(ks, quantile)) if ks.size else math.nan,
+                    "kappa_median": float(np.median(ks)) if ks.size else math.nan,
+                    "kappa_q_hi": float(np.quantile(ks, 1 - quantile)) if ks.size else math.nan}
+        if conv == len(loops) and mono:
+            safe.append(N)
+    if not safe:
+        raise ValueError("no fixed horizon gave converging, monotone loops: extend the grid")
+    N_safe = min(N for N in safe if all(M in safe for M in per_N if M >= N))
+    ks = np.concatenate([L.kappa[1:][L.judged] for N in per_N if N >= N_safe
+                         for L in fixed_loops[N]])
+    ks = ks[np.isfinite(ks)]
+    kmin = float(np.quantile(ks, quantile))
+    n_lo = N_safe if n_min is None else n_min
+    kmax = max(float(np.quantile(ks, 1 - quantile)), min_weight_decrease(n_lo + 1, m))
+    return {"N_safe": N_safe, "kappa_min": kmin, "kappa_max": kmax, "per_N": per_N}
+
+
+@dataclass
+class RegionSample:
+    """Sampled initial conditions and whether the loop converged.
+
+    Arrays ``(S,)``: offset_px ``(S, 2)`` [px], h_m [m], v_mps ``(S, 3)`` [m/s],
+    converged (bool), monotone (``W`` fell at every judged step), final_error
+    (``|x_K - eta_d|_Q^2``), max_slack (largest slack of the applied plans... of the first
+    plan) and N_range ``(S, 2)`` (horizons used).
+    """
+
+    offset_px: np.ndarray
+    h_m: np.ndarray
+    v_mps: np.ndarray
+    converged: np.ndarray
+    monotone: np.ndarray
+    final_error: np.ndarray
+    N_range: np.ndarray
+    loops: list = field(default_factory=list, repr=False)
+
+
+def sample_region(problem: MPCProblem, solver: IpoptSolver, n: int, horizon_factory,
+                  steps: int, seed: int = 0, offset_max_px=(140.0, 100.0),
+                  h_range_m=(2.0, 8.0), v_max_mps: float = 1.5, vz_max_mps: float = 0.5,
+                  h_des_m: float = EXPERIMENT.altitude_m, keep_loops: bool = False,
+                  progress: bool = False) -> RegionSample:
+    """Closed loops from ``n`` seeded random initial conditions (uniform): marker offset in the
+    image ``|du| <= offset_max_px[0]``, ``|dv| <= offset_max_px[1]`` [px], height in
+    ``h_range_m`` [m], horizontal speed up to ``v_max_mps`` in a random direction and a climb
+    rate up to ``vz_max_mps`` [m/s]. ``horizon_factory()`` gives the horizon of each loop
+    (an :class:`AdaptiveHorizon` or an int)."""
+    from tqdm import tqdm
+
+    rng = np.random.default_rng(seed)
+    lay = problem.layout
+    off = rng.uniform(-1, 1, (n, 2)) * np.asarray(offset_max_px)
+    hs = rng.uniform(*h_range_m, n)
+    sp = v_max_mps * np.sqrt(rng.uniform(0, 1, n))
+    th = rng.uniform(0, 2 * np.pi, n)
+    vs = np.c_[sp * np.cos(th), sp * np.sin(th), rng.uniform(-1, 1, n) * vz_max_mps]
+    conv, mono, err = np.zeros(n, bool), np.zeros(n, bool), np.full(n, np.nan)
+    Nr, loops = np.zeros((n, 2), int), []
+    for i in tqdm(range(n), disable=not progress, desc="region"):
+        eta0 = initial_state(lay, off[i], hs[i], vs[i], h_des_m=h_des_m)
+        eta_d = static_target(problem, eta0, h_des_m)
+        L = closed_loop(problem, solver, eta0, eta_d, horizon_factory(), steps, bounds=False)
+        conv[i], err[i] = L.converged, L.error_norm()[-1]
+        mono[i] = bool(np.all(L.dW[L.judged] < 0))
+        Nr[i] = L.N.min(), L.N.max()
+        if keep_loops:
+            loops.append(L)
+    return RegionSample(off, hs, vs, conv, mono, err, Nr, loops)
+
+
+def circle_agv_disturbance(T_s: float, radius_m: float = EXPERIMENT.lemniscate_radius_m,
+                           speed_mps: float = EXPERIMENT.agv_speed_mps, problem=None):
+    """A plant in which the target moves on a circle (radius [m], speed [m/s]).
+
+    In the target's frame the vehicle's relative acceleration is its own minus the target's,
+    so the target's motion enters the nominal model exactly as Eq. 4's additive disturbance
+    ``D_o = -a_AGV(t)`` (held over each step): a persistent disturbance, not in the prediction
+    model. Returns ``plant(k, eta, u) -> eta_next`` for :func:`closed_loop`.
+    """
+    w = speed_mps / radius_m
+    a = speed_mps * w
+    model = problem.model
+
+    def plant(k, eta, u):
+        t = (k + 0.5) * T_s
+        d = np.array([a * np.cos(w * t), a * np.sin(w * t), 0.0, 0.0, 0.0, 0.0])  # -a_AGV
+        return np.asarray(flow_map(T_s, eta, u, model=model.model, steps=model.rk4_steps(T_s),
+                                   n_points=model.layout.n_points, params=model.params,
+                                   f_px=model.f_px, disturbance=d), dtype=float)
+    return plant
