@@ -283,7 +283,7 @@ def plot_effects(d, max_channels: int = 2) -> Figure | None:
                 panels.append((f, ch, x, res[ch]))
     ncol = min(3, len(panels))
     nrow = int(np.ceil(len(panels) / ncol))
-    fig = _figure(3.2 * nrow + 0.5)
+    fig = _figure(3.4 * nrow + 0.5, width_in=min(_WIDTH_IN, max(6.5, 3.4 * ncol)))
     axes = fig.subplots(nrow, ncol, squeeze=False).ravel()
     t = d.data.sig.t
     held = np.arange(len(t)) >= d.split_index

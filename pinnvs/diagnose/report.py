@@ -169,9 +169,17 @@ def report_figures(d) -> list[tuple[str, object]]:
 
 
 def _png_base64(fig) -> str:
+    """The figure as base64 PNG at :data:`DPI`, reduced to a 256-colour palette (plots have
+    few colours; the page is about 2.5x smaller, the lines look the same)."""
+    from PIL import Image
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=DPI)
-    return base64.b64encode(buf.getvalue()).decode("ascii")
+    buf.seek(0)
+    im = Image.open(buf).convert("RGB").quantize(colors=256, method=Image.Quantize.FASTOCTREE,
+                                                 dither=Image.Dither.NONE)
+    out = io.BytesIO()
+    im.save(out, format="PNG", optimize=True)
+    return base64.b64encode(out.getvalue()).decode("ascii")
 
 
 def _log_summary(d, log_name: str | None) -> tuple[str, str]:
