@@ -9,7 +9,12 @@
   changed model is a new library and the same model is compiled once), cached in
   ``$PINNVS_CACHE/mpc`` (default ``~/.cache/pinnvs/mpc``), written atomically, and loaded with
   ``casadi.external``;
-* ``"casadi"``: the same graph run by CasADi's SX virtual machine (no compiler needed).
+* ``"casadi"``: the same graph run by CasADi's SX virtual machine (no compiler needed);
+* ``"model"``: the model's own batched NumPy ``step`` and ``linearize`` (a learned model that
+  writes its Jacobians in closed form from its weights, e.g. an MLP through BLAS, is faster
+  this way than through any expression graph); ``"auto"`` picks it when the model's class
+  overrides :meth:`~pinnvs.learn.base.DiscreteModel.linearize`, else ``"compiled"`` when a
+  C compiler builds the graph, else ``"casadi"``.
 
 Either is mapped over the ``N`` stages inside CasADi (one call from Python per control step)
 and called through ``Function.buffer()`` on NumPy memory (no array conversion: the notes
@@ -78,11 +83,19 @@ class StageDerivatives:
         import casadi as ca
         import time
 
-        if backend not in ("auto", "compiled", "casadi"):
-            raise ValueError(f"backend must be 'auto', 'compiled' or 'casadi', got {backend!r}")
+        from ...learn.base import DiscreteModel
+
+        if backend not in ("auto", "compiled", "casadi", "model"):
+            raise ValueError(f"backend must be 'auto', 'compiled', 'casadi' or 'model', got "
+                             f"{backend!r}")
         self.model, self.T_s = model, float(T_s)
         nx, nu = model.layout.size, model.n_inputs
         self.nx, self.nu = nx, nu
+        self._maps: dict[int, object] = {}
+        own = type(model).linearize is not DiscreteModel.linearize
+        if backend == "model" or (backend == "auto" and own):
+            self.backend, self.build_s, self._stage = "model", 0.0, None
+            return
         F = model.casadi_function(self.T_s)
         eta, u = ca.SX.sym("eta", nx), ca.SX.sym("u", nu)
         y = F(eta, u)
@@ -108,7 +121,6 @@ class StageDerivatives:
                 raise RuntimeError("no C compiler could build the model's derivatives; "
                                    "use backend='casadi'")
         self.build_s = time.perf_counter() - t0
-        self._maps: dict[int, object] = {}
 
     def _mapped(self, N: int):
         f = self._maps.get(N)
@@ -124,6 +136,10 @@ class StageDerivatives:
         if eta.shape != (N, self.nx) or u.shape != (N, self.nu):
             raise ValueError(f"eta must be (N, {self.nx}) and u (N, {self.nu}), got "
                              f"{eta.shape} and {u.shape}")
+        if self.backend == "model":
+            Fo = np.asarray(self.model.step(eta, u, self.T_s), dtype=float)
+            A, B = self.model.linearize(eta, u, self.T_s)
+            return Fo, np.concatenate([A, B], axis=2)
         Fo = np.empty((N, self.nx))
         Jo = np.empty((N, self.nx, self.nx + self.nu))
         buf, ev = self._mapped(N).buffer()

@@ -254,13 +254,15 @@ class NMPCController(Controller):
         if self._yaw_hold is None:
             self._yaw_hold = float(eta[lay.euler][2])
         rec = {"t": float(obs.t), "N": self.N_now, "J": math.nan, "kappa": math.nan,
-               "solve_ms": math.nan, "slack": math.nan, "source": ""}
+               "solve_ms": math.nan, "slack": math.nan, "source": "", "eta": eta,
+               "eta_d": None, "u0": None}
         if not (valid and np.all(np.isfinite(eta))):
             self.counters["pid_no_state"] += 1
             rec["source"] = "pid_no_state"
             self.history.append(rec)
             return pid_cmd
         eta_d = desired_state(eta, lay, self.h_des_m, self._yaw_hold)
+        rec["eta_d"] = eta_d
         N = self.N_now
         t0 = time.perf_counter()
         plan = self._solve(eta, eta_d, N)
@@ -288,6 +290,7 @@ class NMPCController(Controller):
                 rec["source"] = "pid_fallback"
                 self.history.append(rec)
                 return pid_cmd
+        rec["u0"] = np.asarray(u0, dtype=float).copy()
         self.history.append(rec)
         return self.command_from_input(u0, x1, R_wb, obs)
 
@@ -326,10 +329,16 @@ class NMPCController(Controller):
 
     def history_arrays(self) -> dict[str, np.ndarray]:
         """Per tick: ``t`` [s], ``N`` [steps], ``J`` (J*), ``kappa`` (Eq. 22), ``solve_ms``,
-        ``slack`` and ``source`` (one of :data:`SOURCES`)."""
+        ``slack``, ``source`` (one of :data:`SOURCES`), ``u0 (K, nu)`` the input sent (NaN
+        where the PID flew), ``eta``, ``eta_d (K, nx)`` the measured and desired states (NaN
+        where not measured)."""
         keys = ("t", "N", "J", "kappa", "solve_ms", "slack", "source")
         out = {k: np.array([r[k] for r in self.history]) for k in keys}
         if not self.history:
             out = {k: np.array([], dtype=float) for k in keys}
             out["source"] = np.array([], dtype=str)
+        nx, nu = self.problem.nx, self.problem.nu
+        for k, n in (("u0", nu), ("eta", nx), ("eta_d", nx)):
+            out[k] = np.array([np.full(n, np.nan) if r[k] is None else r[k]
+                               for r in self.history]).reshape(-1, n)
         return out

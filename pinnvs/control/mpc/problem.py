@@ -122,10 +122,19 @@ def input_bounds(params: MultirotorParams = TABLE_I, tilt_max_rad: float = TILT_
 
 
 def default_input_excursions(params: MultirotorParams = TABLE_I) -> np.ndarray:
-    """Input excursions for Bryson's rule: half the box's reach from hover, per input."""
+    """Input excursions for Bryson's rule [N, N m]: how far each input may go from hover.
+
+    ``u_z``: half the weight (``m g / 2``); ``u_x, u_y``: the box's edge, ``m g tan(20 deg)``
+    (the largest horizontal force the tilt limit allows is acceptable, not an exception);
+    torques: half the box's reach.
+    """
     lo, hi = input_bounds(params)
     u0 = hover_input(params)
-    return 0.5 * np.minimum(hi - u0, u0 - lo)
+    reach = np.minimum(hi - u0, u0 - lo)
+    ex = 0.5 * reach
+    ex[0] = 0.5 * params.mass_kg * params.g_mps2
+    ex[1:3] = reach[1:3]
+    return ex
 
 
 def bryson(excursions) -> np.ndarray:

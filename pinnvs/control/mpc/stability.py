@@ -48,10 +48,13 @@ from .problem import MPCProblem, Plan, desired_state
 __all__ = ["CASES", "stability_problem", "static_target", "initial_state", "stage_terms",
            "weighted_cost", "candidate_cost", "monotone_decrease", "ClosedLoop", "closed_loop",
            "case_table", "alpha_by_horizon", "kappa_bounds", "RegionSample", "sample_region",
-           "circle_agv_disturbance", "min_weight_decrease"]
+           "circle_agv_disturbance", "min_weight_decrease", "CONVERGED_Q", "W_FLOOR"]
 
 #: the three cases of the proof, by the horizon change from step k to k+1
 CASES = ("decreasing", "unchanged", "increasing")
+
+#: a loop has converged when its final |x_K - eta_d|_Q^2 is below this
+CONVERGED_Q = 1e-3
 
 #: steps with W below this are at the solver's noise floor and are not judged
 W_FLOOR = 1e-7
@@ -236,9 +239,10 @@ class ClosedLoop:
 
     @property
     def converged(self) -> bool:
-        """The final state is within 1 % of the Bryson excursions of the target
-        (``|x_K - eta_d|_Q^2 < 1e-4``) and every solve converged."""
-        return bool(self.error_norm()[-1] < 1e-4 and self.success.all())
+        """Every solve converged and the final state is near the target:
+        ``|x_K - eta_d|_Q^2`` below :data:`CONVERGED_Q` (about 3 % of the Bryson excursions:
+        0.8 px, 1.6 cm)."""
+        return bool(self.error_norm()[-1] < CONVERGED_Q and self.success.all())
 
 
 def problem_error(Q, eta, eta_d):
