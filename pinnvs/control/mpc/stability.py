@@ -152,7 +152,8 @@ def monotone_decrease(problem: MPCProblem, terms) -> float:
 
 def min_weight_decrease(N: int, m: int = 3) -> float:
     """``delta_N = 1 - ((N - 1) / N)^m``: the smallest ``(w(j) - w(j-1)) / w(j)`` of the weights
-    ``(j/N)^m``; with Eq. 20's weights on every term ``D_N >= delta_N V_N``."""
+    ``(j/N)^m``; with Eq. 20's weights on both terms (``weighting="paper"``) and no soft
+    bound violated, ``D_N >= delta_N V_N`` (the slack penalty has weight 1 at every stage)."""
     return 1.0 - ((N - 1) / N) ** m
 
 
