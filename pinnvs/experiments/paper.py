@@ -152,8 +152,8 @@ def grid(item: str, quick: bool) -> list[ExperimentSpec]:
     if item == "seed_spread":
         n = 5 if quick else 20
         return [_spec("lemniscate", 1.0, 0.5, quick, seed=s) for s in range(n)]
-    if item == "pid_grid":
-        return [_spec(tr, r, v, quick, focal_scale=FOCAL_SCALE_70, seed=0)
+    if item == "pid_grid":   # the image PID over Fig. 5's grid, calibrated camera
+        return [_spec(tr, r, v, quick, seed=0)
                 for tr in TRAJS for v in speeds for r in radii]
     raise ValueError(f"unknown item '{item}'; items: {', '.join(ITEMS)}")
 

@@ -43,7 +43,7 @@ from .spec import LEARNED_MODELS, ExperimentSpec
 from .store import TRACK_COLUMNS, ResultStore
 
 __all__ = ["NotAvailable", "Outcome", "availability", "resolve_model", "resolve_controller",
-           "fly_spec", "compute", "run_spec", "LEARN_HOOK", "NMPC_HOOK"]
+           "fly_spec", "compute", "run_spec", "lookup", "LEARN_HOOK", "NMPC_HOOK"]
 
 #: ``module:function`` a learned model comes from
 LEARN_HOOK = ("pinnvs.learn", "experiment_model")
@@ -71,17 +71,21 @@ def _hook(module: str, name: str, needed_for: str):
 
 
 def availability(spec: ExperimentSpec) -> str | None:
-    """``None`` when ``spec`` can run in this build, else the reason it cannot (one sentence)."""
-    try:
-        if spec.model in LEARNED_MODELS:
-            _hook(*LEARN_HOOK, needed_for=f"the {spec.model} model")
-        if spec.controller == "nmpc":
-            _hook(*NMPC_HOOK, needed_for="the NMPC")
-            if spec.model == "nominal":
-                _hook("pinnvs.learn", "NominalADVSModel", needed_for="the nominal NMPC")
-    except NotAvailable as exc:
-        return str(exc)
-    return None
+    """``None`` when ``spec`` can run in this build, else every reason it cannot ("; ")."""
+    needs = []
+    if spec.model in LEARNED_MODELS:
+        needs.append((LEARN_HOOK, f"the {spec.model} model"))
+    if spec.controller == "nmpc":
+        needs.append((NMPC_HOOK, "the NMPC"))
+        if spec.model == "nominal":
+            needs.append((("pinnvs.learn", "NominalADVSModel"), "the nominal NMPC"))
+    reasons = []
+    for (module, name), what in needs:
+        try:
+            _hook(module, name, needed_for=what)
+        except NotAvailable as exc:
+            reasons.append(str(exc))
+    return "; ".join(reasons) or None
 
 
 def resolve_model(spec: ExperimentSpec):
@@ -117,14 +121,20 @@ def flight_effects(spec: ExperimentSpec) -> list[str]:
     return fx
 
 
-def fly_spec(spec: ExperimentSpec, controller="pid", progress: bool = False):
-    """Fly the spec's flight with ``controller`` (a name or object); ``truth=True`` log."""
+def fly_spec(spec: ExperimentSpec, controller="pid", progress: bool = False, **fly_kw):
+    """Fly the spec's flight with ``controller`` (a name or object); ``truth=True`` log.
+
+    ``fly_kw`` go to :func:`~pinnvs.sim.runner.fly` and override the spec (e.g.
+    ``camera="rendered", keep_images=90`` for a frame strip of the same flight).
+    """
     from ..sim.runner import fly
 
-    return fly(spec.trajectory, radius_m=spec.radius_m, speed_mps=spec.speed_mps,
-               altitude_m=spec.altitude_m, duration_s=spec.duration_s, controller=controller,
-               camera=spec.camera, effects=flight_effects(spec), seed=spec.seed,
-               estimator_noise=_estimator(spec.estimator), truth=True, progress=progress)
+    kw = dict(radius_m=spec.radius_m, speed_mps=spec.speed_mps, altitude_m=spec.altitude_m,
+              duration_s=spec.duration_s, controller=controller, camera=spec.camera,
+              effects=flight_effects(spec), seed=spec.seed,
+              estimator_noise=_estimator(spec.estimator), truth=True, progress=progress)
+    kw.update(fly_kw)
+    return fly(spec.trajectory, **kw)
 
 
 def compute(spec: ExperimentSpec, progress: bool = False):
@@ -207,3 +217,18 @@ def run_spec(spec: ExperimentSpec, store: ResultStore | None = None,
     pct = 100.0 * d / d_ref if (d_ref > 0 and math.isfinite(d_ref)) else math.nan
     return Outcome(spec, d, float(result["rms_m"]), pct, d_ref, result["status"],
                    result["n_fallbacks"], float(result["visible_fraction"]), cached)
+
+
+def lookup(spec: ExperimentSpec, store: ResultStore) -> Outcome | None:
+    """The spec's :class:`Outcome` from the store only (``None`` if it or its reference is
+    missing): what the book reads after ``make reproduce``, computing nothing."""
+    got = store.get(spec)
+    ref = spec.reference_spec()
+    got_ref = got if ref == spec else store.get(ref)
+    if got is None or got_ref is None:
+        return None
+    result, d_ref = got.result, float(got_ref.result["dtw_m"])
+    d = float(result["dtw_m"])
+    pct = 100.0 * d / d_ref if (d_ref > 0 and math.isfinite(d_ref)) else math.nan
+    return Outcome(spec, d, float(result["rms_m"]), pct, d_ref, result["status"],
+                   result["n_fallbacks"], float(result["visible_fraction"]), True)

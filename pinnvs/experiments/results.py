@@ -1,0 +1,173 @@
+"""The paper's tables beside ours, read from the result store (nothing is computed here).
+
+Each item's table (:func:`item_table`) has the paper's number, ours as mean ± 95 % confidence
+half-width over the seeds that are in the store (Student's t; ``n = 1``: no interval), a
+verdict and its reason. A cell's verdict (:func:`verdict`):
+
+* *not checkable yet*: no run of the cell is in the store (the reason names what this build
+  lacks, from :func:`~pinnvs.experiments.runner.availability`);
+* *reproduced*: ``|ours - paper| <= tol``, with ``tol = max(tol_points, CI half-width)``, where
+  the chapter sets ``tol_points`` from the measured seed-to-seed spread of %DTW;
+* *differs*: otherwise.
+"""
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from .paper import PRINTED, SPEEDS_MPS, TRAJS, grid
+from .runner import availability, lookup
+from .spec import ExperimentSpec
+from .store import ResultStore
+
+__all__ = ["Cell", "cell_stats", "verdict", "collect", "item_table", "short_reason", "NAMES"]
+
+#: how the book names the methods
+NAMES = {"pinn": "PINN-NMPC", "knode": "KNODE-MPC", "gp": "GP-MPC",
+         "datadriven": "data-driven NMPC", "pid": "image PID", "nominal": "nominal NMPC"}
+
+
+@dataclass(frozen=True)
+class Cell:
+    """Our value of one table cell: %DTW over seeds (and flights, for averaged cells).
+
+    Attributes:
+        values: the %DTW of each run in the cell [%].
+        mean: their mean [%] (NaN when empty).
+        ci95: 95 % confidence half-width of the mean [%] (NaN for n < 2).
+        missing: why the cell's runs are absent (``None`` when all are there).
+    """
+
+    values: tuple[float, ...] = ()
+    mean: float = math.nan
+    ci95: float = math.nan
+    missing: str | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.values)
+
+    def text(self, fmt: str = ".1f") -> str:
+        if self.n == 0:
+            return "—"
+        if self.n == 1 or not math.isfinite(self.ci95):
+            return f"{self.mean:{fmt}} (n = 1)"
+        return f"{self.mean:{fmt}} ± {self.ci95:{fmt}} (n = {self.n})"
+
+
+def cell_stats(values, missing: str | None = None) -> Cell:
+    """Mean and Student-t 95 % half-width of ``values``."""
+    v = tuple(float(x) for x in values)
+    if not v:
+        return Cell(missing=missing)
+    mean = float(np.mean(v))
+    ci = math.nan
+    if len(v) > 1:
+        from scipy import stats
+        ci = float(stats.t.ppf(0.975, len(v) - 1) * np.std(v, ddof=1) / math.sqrt(len(v)))
+    return Cell(v, mean, ci, missing)
+
+
+def verdict(paper: float, cell: Cell, tol_points: float) -> tuple[str, str]:
+    """``(verdict, reason)`` of one cell (see the module docstring)."""
+    if cell.n == 0:
+        return "not checkable yet", (cell.missing or "no run in the store")
+    tol = max(tol_points, cell.ci95 if math.isfinite(cell.ci95) else 0.0)
+    diff = cell.mean - paper
+    if abs(diff) <= tol:
+        return "reproduced", f"within {tol:.1f} points"
+    return "differs", f"{diff:+.1f} points (tolerance {tol:.1f})"
+
+
+def collect(specs: list[ExperimentSpec], store: ResultStore, key) -> dict:
+    """``key(spec) -> cell id``; returns ``{cell id: Cell}`` of the %DTW in the store."""
+    vals: dict = defaultdict(list)
+    why: dict = {}
+    for s in specs:
+        o = lookup(s, store)
+        k = key(s)
+        vals.setdefault(k, [])
+        if o is None:
+            why.setdefault(k, availability(s) or availability(s.reference_spec())
+                           or "not yet run (make reproduce)")
+        else:
+            vals[k].append(o.percent_dtw)
+    return {k: cell_stats(v, why.get(k)) for k, v in vals.items()}
+
+
+def short_reason(why: str | None) -> str:
+    """A table-width version of an :func:`~pinnvs.experiments.runner.availability` reason."""
+    if not why:
+        return ""
+    if "pinnvs.learn" in why and "pinnvs.control.mpc" in why:
+        return "learned models and NMPC not in the package yet"
+    if "pinnvs.learn" in why:
+        return "learned models not in the package yet"
+    if "pinnvs.control.mpc" in why:
+        return "NMPC not in the package yet"
+    return why
+
+
+def _rows(cells: dict, paper: dict, tol_points: float, label, quick: bool) -> pd.DataFrame:
+    rows = []
+    for k, p in paper.items():
+        c = cells.get(k, Cell(missing="not in the quick grid" if quick else "not in the grid"))
+        v, r = verdict(p, c, tol_points)
+        rows.append({**label(k), "paper [%]": p, "here [%]": c.text(), "verdict": v,
+                     "reason": short_reason(r)})
+    return pd.DataFrame(rows)
+
+
+def item_table(item: str, store: ResultStore, quick: bool, tol_points: float = 10.0
+               ) -> pd.DataFrame:
+    """The paper's numbers of ``item`` beside ours from ``store`` (module docstring)."""
+    P = PRINTED
+    specs = grid(item, quick)
+    if item == "table2":
+        cells = collect(specs, store, lambda s: (s.model, s.epsilon))
+        paper = {(m, e): P["table2"][m][i] for m in ("pinn", "knode")
+                 for i, e in enumerate(P["table2"]["epsilon"])}
+        return _rows(cells, paper, tol_points, lambda k: {
+            "method": NAMES[k[0]], "ε": _eps(k[1])}, quick)
+    if item in ("table4", "table5"):
+        cells = collect(specs, store, lambda s: (s.model, s.trajectory))
+        paper = {(m, tr): P[item][m][i] for m in ("gp", "knode", "pinn")
+                 for i, tr in enumerate(TRAJS)}
+        return _rows(cells, paper, tol_points, lambda k: {"method": NAMES[k[0]],
+                                                          "path": k[1]}, quick)
+    if item == "fig6":
+        cells = collect(specs, store, lambda s: (s.model, s.trajectory))
+        paper = {(m, tr): math.nan for m in ("datadriven", "pinn") for tr in TRAJS}
+        df = _rows(cells, paper, tol_points, lambda k: {"method": NAMES[k[0]],
+                                                        "path": k[1]}, quick)
+        df["paper [%]"] = "heatmap only"
+        df.loc[df["verdict"] != "not checkable yet", "verdict"] = "not comparable"
+        return df
+    if item == "fig7":
+        why = availability(specs[0]) or "not yet run (make reproduce)"
+        return pd.DataFrame([{"path": tr, "paper K [%]": P["fig7"]["K_mean_percent"][tr],
+                              "here K [%]": "—", "verdict": "not checkable yet",
+                              "reason": short_reason(why)} for tr in TRAJS])
+    if item == "table7":
+        cells = collect(specs, store, lambda s: (s.gazebo_fraction, s.speed_mps))
+        paper = {(g, v): P["table7"]["pinn"][i][j]
+                 for i, g in enumerate(P["table7"]["gazebo_fraction"])
+                 for j, v in enumerate(SPEEDS_MPS)}
+        out = []
+        for i, g in enumerate(P["table7"]["gazebo_fraction"]):
+            row = {"Gazebo / exp.": f"{round(100 * g)}/{round(100 * (1 - g))}"}
+            for v in SPEEDS_MPS:
+                c = cells.get((g, v), Cell())
+                row[f"{v:g} m/s"] = (f"{paper[(g, v)]:g} / "
+                                     + ("—" if c.n == 0 else f"{c.mean:.0f}"))
+            out.append(row)
+        return pd.DataFrame(out)
+    raise ValueError(f"no paper table for item '{item}'")
+
+
+def _eps(e: float) -> str:
+    return "1" if e == 1.0 else f"1/{round(1 / e)}"
