@@ -322,3 +322,23 @@ def test_error_fall_bars_and_notebook_display():
     assert any(np.allclose(ln.get_ydata(), 0.08) for ln in ax.get_lines())
     png = Image.open(io.BytesIO(fig._repr_png_()))
     assert png.format == "PNG" and png.width == 640
+
+
+def test_clean_flight_and_a_marker_never_in_view(tmp_path):
+    """Nothing missing: no effect figure (absent, not empty), the page says so. The same log
+    with the marker never in view (image columns present, all NaN): no image panels."""
+    hf = hidden_flight(0, names=[], duration_s=10.0)
+    d = diagnose(hf.log)
+    assert not d.significant, d.table()
+    soup = _check_page(write_report(d, tmp_path / "clean"), d)
+    assert len(soup.find_all("figure")) == 3 and plots.plot_effects(d) is None
+    assert "No effect of the catalog is significant" in soup.find(class_="verdict").get_text()
+    df = hf.log.data.copy()
+    df[list(IMAGE_COLUMNS)] = np.nan
+    df["visible"] = 0
+    d2 = diagnose(FlightLog(df, dict(hf.log.meta)))
+    soup = _check_page(write_report(d2, tmp_path / "blind"), d2)
+    figs = report_figures(d2)
+    _assert_units(figs)
+    assert not any("px" in xl + yl for _, xl, yl in _axes_labels(figs))
+    assert "never in view" in soup.get_text()

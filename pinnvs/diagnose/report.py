@@ -188,17 +188,21 @@ def _log_summary(d, log_name: str | None) -> tuple[str, str]:
     dur = float(np.sum(sig.dt))
     rate = 1.0 / float(np.median(sig.dt))
     has_img = "pixel" in d.data.meas or "pixel_accel" in d.data.meas
+    shown = plots.residual_channels(d)
     name = log_name or "flight log"
     chans = ", ".join(f"{plots.CHANNEL_LABELS[c][0]} [{plots.CHANNEL_LABELS[c][1]}]"
-                      for c in d.data.meas if c in plots.CHANNEL_LABELS)
+                      for c in shown if c in plots.CHANNEL_LABELS)
+    if has_img and not any(c in shown for c in ("pixel", "pixel_accel")):
+        has_img = False
+        why_no_img = " The marker is never in view: no image channels."
+    else:
+        why_no_img = " The log has no image columns: no image channels."
     held_t = float(t[min(d.split_index, len(t) - 1)])
     line = (f"{len(sig) + 1} rows, {dur:.1f} s at {rate:.0f} Hz "
             f"({t[0] - sig.dt[0] / 2:.2f}–{t[-1] + sig.dt[-1] / 2:.2f} s); "
             f"fitted on the first 70 % ({d.n_fit} intervals), errors measured on the "
             f"held-out last 30 % (from t = {held_t:.2f} s, {d.n_test} intervals). "
-            f"Channels compared: {chans}." + ("" if has_img else
-                                               " The log has no image columns: no image "
-                                               "channels."))
+            f"Channels compared: {chans}." + ("" if has_img else why_no_img))
     return name, line
 
 
