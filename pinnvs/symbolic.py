@@ -45,6 +45,12 @@ class Backend:
         sin, cos, tan, sqrt, atan2: elementwise functions.
         stack: list of components -> array, components along the last axis (a CasADi column).
         split: array -> list of its components along the last axis (CasADi: its elements).
+        tanh, exp: elementwise functions (the learned models' networks and kernels).
+        linear: ``linear(x, W, b)`` is ``W x + b`` on the last axis: ``x (..., n)`` with a
+            NumPy ``W (m, n)`` gives ``(..., m)`` (CasADi: a column ``(m, 1)``); a 1-D ``W (n,)``
+            is a diagonal, ``W * x + b`` elementwise; ``b`` ``(m,)`` or ``None``. ``W`` and ``b``
+            are NumPy arrays (or, in torch, tensors: the trainable weights).
+        concat: list of arrays -> one array, joined along the last axis (CasADi: ``vertcat``).
     """
 
     name: str
@@ -55,6 +61,10 @@ class Backend:
     atan2: Callable
     stack: Callable[[Sequence[Any]], Any]
     split: Callable[[Any], list]
+    tanh: Callable | None = None
+    exp: Callable | None = None
+    linear: Callable | None = None
+    concat: Callable[[Sequence[Any]], Any] | None = None
 
 
 def _np_split(x):
@@ -67,7 +77,21 @@ def _np_stack(parts):
     return np.stack(arrays, axis=-1)
 
 
-NUMPY = Backend("numpy", np.sin, np.cos, np.tan, np.sqrt, np.arctan2, _np_stack, _np_split)
+def _np_linear(x, W, b=None):
+    x = np.asarray(x, dtype=float)
+    W = np.asarray(W, dtype=float)
+    y = x * W if W.ndim == 1 else x @ W.T
+    return y if b is None else y + np.asarray(b, dtype=float)
+
+
+def _np_concat(parts):
+    arrays = [np.asarray(p, dtype=float) for p in parts]
+    lead = np.broadcast_shapes(*[a.shape[:-1] for a in arrays])
+    return np.concatenate([np.broadcast_to(a, lead + a.shape[-1:]) for a in arrays], axis=-1)
+
+
+NUMPY = Backend("numpy", np.sin, np.cos, np.tan, np.sqrt, np.arctan2, _np_stack, _np_split,
+                tanh=np.tanh, exp=np.exp, linear=_np_linear, concat=_np_concat)
 
 
 def _casadi_backend():
@@ -77,8 +101,15 @@ def _casadi_backend():
         x = ca.vec(x) if not isinstance(x, (list, tuple)) else ca.vertcat(*x)
         return [x[i] for i in range(x.shape[0])]
 
+    def linear(x, W, b=None):
+        W = np.asarray(W, dtype=float)
+        y = x * ca.DM(W) if W.ndim == 1 else ca.mtimes(ca.DM(W), x)
+        return y if b is None else y + ca.DM(np.asarray(b, dtype=float))
+
     return Backend("casadi", ca.sin, ca.cos, ca.tan, ca.sqrt, ca.atan2,
-                   lambda parts: ca.vertcat(*parts), split)
+                   lambda parts: ca.vertcat(*parts), split,
+                   tanh=ca.tanh, exp=ca.exp, linear=linear,
+                   concat=lambda parts: ca.vertcat(*parts))
 
 
 def _torch_backend():
@@ -96,8 +127,24 @@ def _torch_backend():
     def atan2(y, x):
         return torch.atan2(torch.as_tensor(y), torch.as_tensor(x))
 
+    def as_like(a, x):
+        return a.to(x.dtype) if isinstance(a, torch.Tensor) else torch.as_tensor(
+            np.asarray(a, dtype=float), dtype=x.dtype, device=x.device)
+
+    def linear(x, W, b=None):
+        W = as_like(W, x)
+        y = x * W if W.ndim == 1 else x @ W.T
+        return y if b is None else y + as_like(b, x)
+
+    def concat(parts):
+        ref = next(p for p in parts if isinstance(p, torch.Tensor))
+        tensors = [p if isinstance(p, torch.Tensor) else as_like(p, ref) for p in parts]
+        lead = torch.broadcast_shapes(*[t.shape[:-1] for t in tensors])
+        return torch.cat([t.expand(*lead, t.shape[-1]) for t in tensors], dim=-1)
+
     return Backend("torch", torch.sin, torch.cos, torch.tan, torch.sqrt, atan2, stack,
-                   lambda x: list(torch.unbind(x, dim=-1)))
+                   lambda x: list(torch.unbind(x, dim=-1)),
+                   tanh=torch.tanh, exp=torch.exp, linear=linear, concat=concat)
 
 
 _BACKENDS: dict[str, Backend] = {"numpy": NUMPY}

@@ -78,6 +78,10 @@ class DiscreteModel:
         return ca.Function(_casadi_name("F", self.name), [eta, u], [self.step(eta, u, T)],
                            ["eta", "u"], ["eta_next"])
 
+    def _jacobian_function(self, T: float):
+        """``casadi.Function`` ``(eta, u) -> dF/d[eta; u]`` ``(4n+8, 4n+14)``, cached."""
+        return _jacobian_function_cached(self, float(T))
+
     def linearize(self, eta, u, T: float) -> tuple[np.ndarray, np.ndarray]:
         """Batched Jacobians of :meth:`step` at ``(eta, u)``.
 
@@ -86,7 +90,7 @@ class DiscreteModel:
         Returns:
             ``A (N, 4n+8, 4n+8) = dF/deta`` and ``B (N, 4n+8, 6) = dF/du``.
         """
-        J = _jacobian_function_cached(self, float(T))
+        J = self._jacobian_function(float(T))
         eta = np.atleast_2d(np.asarray(eta, dtype=float))
         u = np.atleast_2d(np.asarray(u, dtype=float))
         N = eta.shape[0]
@@ -95,6 +99,27 @@ class DiscreteModel:
         nx, nu = self.layout.size, self.n_inputs
         jac = jac.reshape(nx, N, nx + nu).transpose(1, 0, 2)
         return jac[:, :, :nx].copy(), jac[:, :, nx:].copy()
+
+    def predict(self, data, u=None, T=None) -> np.ndarray:
+        """``eta_next`` for every row of a transition set ``data`` (``(Nr, 4n+8)``), or
+        ``step(eta, u, T)`` in NumPy when called as ``predict(eta, u, T)``."""
+        from .scoring import predict_transitions
+
+        if u is None:
+            return predict_transitions(self, data)
+        return np.asarray(self.step(np.asarray(data, float), np.asarray(u, float), float(T)))
+
+    def score(self, data, horizons_s=(0.1, 0.2, 0.5, 1.0), scale=None) -> dict:
+        """Open-loop errors on the flights of the transition set ``data``
+        (:func:`pinnvs.learn.scoring.open_loop_errors`: pixel [px], height [m], attitude [rad]
+        at each horizon [s]) and the one-step loss (:func:`~pinnvs.learn.scoring.one_step_loss`,
+        in units of ``scale`` [state/s]; default: ``data``'s own rate scale)."""
+        from .scoring import one_step_loss, open_loop_errors, rate_scale_of
+
+        out = open_loop_errors(self, data, horizons_s)
+        out["one_step_loss"] = one_step_loss(self, data,
+                                             rate_scale_of(data) if scale is None else scale)
+        return out
 
     def rollout(self, eta0, u_seq, T: float) -> np.ndarray:
         """Open-loop prediction: ``eta[0] = eta0``, ``eta[k+1] = F(T, eta[k], u_seq[k])``.
@@ -120,9 +145,13 @@ def _casadi_function_cached(model: DiscreteModel, T: float):
 
 @lru_cache(maxsize=64)
 def _jacobian_function_cached(model: DiscreteModel, T: float):
+    return jacobian_function_of(model.casadi_function(T), model)
+
+
+def jacobian_function_of(F, model: DiscreteModel):
+    """``(eta, u) -> dF/d[eta; u]`` from a model's ``casadi.Function`` ``F``."""
     import casadi as ca
 
-    F = _casadi_function_cached(model, T)
     eta, u = ca.SX.sym("eta", model.layout.size), ca.SX.sym("u", model.n_inputs)
     y = F(eta, u)
     return ca.Function(_casadi_name("J", model.name), [eta, u],

@@ -1,0 +1,415 @@
+"""The PINN of Sections II and III-B, and the data-driven network of [24] with the same architecture.
+
+Both are a fully connected tanh network ``N`` in the flow-map form
+
+    Phi(T, eta, u; w) = eta + T * (c + s * N(T / T_scale, (eta - m_eta) / s_eta, (u - m_u) / s_u))
+
+so ``Phi(0, eta, u) = eta`` exactly, by construction, for any weights (the ``T = 0`` row of
+Eq. 15). ``m, s`` are the input scalings and ``c, s`` the output (rate) scaling
+(:class:`~pinnvs.learn.mlp.Affine`), fitted on the training data and saved with the model: the
+network sees unit-sized numbers although pixels are hundreds of px, their rates tens of px/s and
+heights metres.
+
+**Losses.** Both are written as rates, divided by the per-component rate scale ``s``
+(dimensionless), so neither swamps the other (the physics residual is a state per second, the
+data residual a state: their raw squares differ by ~1/T^2 ~ 2500 at 20 ms):
+
+* physics (Eq. 16), on the set P: ``E_p = mean(((dPhi/dT - f) / s)^2)`` with ``dPhi/dT`` by a
+  hand-written forward-mode tangent through the network (:func:`~pinnvs.learn.mlp.mlp_forward_tangent`)
+  and ``f`` the nominal ADVS vector field plus the paper's additive ``f_p`` where P carries one.
+  ``residual="flow"`` (default) evaluates ``f`` at the *predicted* state ``Phi(T, eta, u)``: the
+  flow map satisfies ``d/dT Phi = f(Phi, u)`` for every ``T``. ``residual="printed"`` evaluates it
+  at the *initial* state ``eta[i]``, as Eq. 16 is printed; that is exact only at ``T = 0`` and
+  makes ``Phi`` an explicit-Euler step ``eta + T f(eta, u)`` (an erratum: see chapter 6);
+* data (Eq. 18), on the set D: ``E_r = mean(((Phi(T_j, eta_j, u_j) - y_j) / (T_j s))^2)``: the
+  data residual divided by its own step is a rate error, on the same footing as ``E_p``.
+
+The training loss is ``physics_weight * E_p + data_weight * E_r`` (the paper's
+``E_T = E_p + E_r`` with both weights 1), minimised by full-batch L-BFGS with a strong-Wolfe
+line search (:func:`~pinnvs.learn.train.lbfgs_fit`).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from functools import lru_cache
+
+import numpy as np
+
+from ..augmented import advs_derivative
+from ..symbolic import backend_of
+from .learned import (LearnedModel, check_physics_set, check_transition_set, data_hash,
+                      one_step_loss, rate_scale_of)
+from .replay import TorchReplay
+from .mlp import Affine, init_layers, layers_to_numpy, layers_to_torch, mlp_forward, \
+    mlp_forward_tangent, mlp_jacobian
+
+__all__ = ["PINNConfig", "PINN", "DataDrivenNet", "RESIDUALS"]
+
+RESIDUALS = ("flow", "printed")
+
+
+class _ConfigIO:
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        names = {f.name for f in fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"{cls.__name__}: unknown settings {sorted(unknown)}")
+        kw = dict(d)
+        if "hidden" in kw:
+            kw["hidden"] = tuple(kw["hidden"])
+        return cls(**kw)
+
+
+@dataclass(frozen=True)
+class PINNConfig(_ConfigIO):
+    """Architecture and every training setting of the PINN (and the data-driven net).
+
+    Attributes:
+        hidden: widths of the tanh hidden layers.
+        residual: ``"flow"`` (``dPhi/dT = f(Phi)``, the default) or ``"printed"`` (Eq. 16 as
+            printed, ``f`` at the initial state).
+        physics_weight, data_weight: weights of ``E_p`` and ``E_r`` in the training loss.
+        use_physics: False for the data-driven net of [24] (no physics loss, no nominal model).
+        max_iter: L-BFGS iterations; chunk: iterations between held-out checks;
+        history_size: L-BFGS curvature pairs; tolerance_grad, tolerance_change: its stops.
+        dtype: ``"float64"`` or ``"float32"`` for training (saved weights are float64).
+        seed: initial weights (same seed, same data -> same weights).
+        threads: torch CPU threads during training.
+        final_scale: the last layer's initial weights are scaled by it (a small start).
+        rate_floor: floor of the per-component rate scale [state/s].
+    """
+
+    hidden: tuple = (64, 64)
+    residual: str = "flow"
+    physics_weight: float = 1.0
+    data_weight: float = 1.0
+    use_physics: bool = True
+    max_iter: int = 2000
+    chunk: int = 25
+    history_size: int = 50
+    tolerance_grad: float = 1e-10
+    tolerance_change: float = 1e-14
+    dtype: str = "float64"
+    seed: int = 0
+    threads: int = 1
+    final_scale: float = 0.1
+    rate_floor: float = 1e-3
+
+    def __post_init__(self):
+        if self.residual not in RESIDUALS:
+            raise ValueError(f"residual must be one of {RESIDUALS}, got {self.residual!r}")
+        if not self.hidden or any(int(h) < 1 for h in self.hidden):
+            raise ValueError(f"hidden must be a non-empty tuple of widths >= 1, got {self.hidden}")
+        if self.physics_weight < 0 or self.data_weight < 0:
+            raise ValueError("physics_weight and data_weight must be >= 0")
+        if self.max_iter < 1 or self.chunk < 1:
+            raise ValueError(f"max_iter and chunk must be >= 1, got {self.max_iter}, {self.chunk}")
+        if self.dtype not in ("float64", "float32"):
+            raise ValueError(f"dtype must be 'float64' or 'float32', got {self.dtype!r}")
+
+
+def _torch_dtype(name: str):
+    import torch
+
+    return {"float64": torch.float64, "float32": torch.float32}[name]
+
+
+def t_column(be, T, eta):
+    """``T`` as a column that joins ``eta``'s features: a number (any backend) or, in NumPy /
+    torch, an array ``(...,)`` of per-row steps [s]."""
+    if be.name == "casadi":
+        import casadi as ca
+
+        return T if isinstance(T, (ca.SX, ca.MX)) else ca.DM([[float(T)]])
+    if be.name == "torch":
+        import torch
+
+        Tt = torch.as_tensor(T, dtype=eta.dtype)
+        return (Tt[..., None] if Tt.ndim else Tt.reshape(1)).expand(*eta.shape[:-1], 1)
+    Ta = np.asarray(T, dtype=float)
+    return np.broadcast_to(Ta[..., None] if Ta.ndim else Ta.reshape(1), eta.shape[:-1] + (1,))
+
+
+class _FlowNet(LearnedModel):
+    """``Phi = eta + T (c + s N(...))`` (the module docstring); the PINN and the data-driven net."""
+
+    config_class = PINNConfig
+
+    def __init__(self, config: PINNConfig | None = None, n_points: int = 4):
+        from ..augmented import StateLayout
+
+        self.config = config or self.config_class()
+        self.layout = StateLayout(n_points)
+        self.layers = None               # NumPy float64 [(W, b), ...]
+        self._torch_layers = {}
+        self.in_eta = self.in_u = self.out = None
+        self.T_scale = 1.0
+
+    # --- the model, once, on the backend shim --------------------------------------------------
+    def features(self, T, eta, u):
+        """Network input ``[T / T_scale, (eta - m) / s, (u - m_u) / s_u]``, any backend."""
+        be = backend_of(eta, u)
+        return be.concat([t_column(be, T, eta) * (1.0 / self.T_scale), self.in_eta.to_unit(eta),
+                          self.in_u.to_unit(u)])
+
+    def _layers_for(self, x):
+        be = backend_of(x)
+        if be.name != "torch":
+            return self.layers
+        key = (x.dtype, x.device)
+        if key not in self._torch_layers:
+            self._torch_layers[key] = layers_to_torch(self.layers, dtype=x.dtype)
+        return self._torch_layers[key]
+
+    def phi(self, T, eta, u, layers=None):
+        """``Phi(T, eta, u)`` (Eq. 19), any backend; ``layers`` overrides the weights (training)."""
+        be = backend_of(eta, u)
+        z = self.features(T, eta, u)
+        N = mlp_forward(self._layers_for(z) if layers is None else layers, z)
+        return eta + t_column(be, T, eta) * self.out.from_unit(N)
+
+    def phi_and_rate(self, T, eta, u, layers):
+        """``(Phi, dPhi/dT)`` by a forward-mode tangent along ``T`` (torch, training)."""
+        import torch
+
+        z = self.features(T, eta, u)
+        dz = torch.zeros(z.shape[-1], dtype=z.dtype)
+        dz[0] = 1.0 / self.T_scale
+        N, dN = mlp_forward_tangent(layers, z, dz)
+        Tc = t_column(backend_of(eta), T, eta)
+        rate0 = self.out.from_unit(N)
+        return eta + Tc * rate0, rate0 + Tc * (dN * torch.as_tensor(self.out.scale, dtype=z.dtype))
+
+    def step(self, eta, u, T: float):
+        if not T > 0:
+            raise ValueError(f"T must be > 0 s, got {T!r}")
+        self._require_fitted()
+        return self.phi(T, eta, u)
+
+    def linearize(self, eta, u, T: float):
+        """Batched ``A = dPhi/deta``, ``B = dPhi/du`` in closed form from the weights (NumPy).
+
+        ``A = I + T diag(s) J_eta diag(1 / s_eta)``, ``B = T diag(s) J_u diag(1 / s_u)`` with
+        ``J = dN/dz`` of :func:`~pinnvs.learn.mlp.mlp_jacobian`; equal to CasADi's (tested).
+        """
+        self._require_fitted()
+        eta = np.atleast_2d(np.asarray(eta, dtype=float))
+        u = np.atleast_2d(np.asarray(u, dtype=float))
+        _, J = mlp_jacobian(self.layers, self.features(float(T), eta, u))
+        nx = self.layout.size
+        s = self.out.scale[None, :, None] * float(T)
+        A = s * J[:, :, 1:1 + nx] / self.in_eta.scale[None, None, :]
+        A += np.eye(nx)[None]
+        B = s * J[:, :, 1 + nx:] / self.in_u.scale[None, None, :]
+        return A, B
+
+    # --- training ----------------------------------------------------------------------------
+    def _fit_scalings(self, P, D):
+        eta = [s.eta for s in (P, D) if s is not None]
+        u = [s.u for s in (P, D) if s is not None]
+        T = [np.asarray(s.T_s) for s in (P, D) if s is not None]
+        self.in_eta = Affine.fit(np.concatenate(eta), floor=1e-3)
+        self.in_u = Affine.fit(np.concatenate(u), floor=1e-3)
+        self.T_scale = float(max(t.max() for t in T))
+        if P is not None and self.config.use_physics:
+            rate = _physics_rate_numpy(P)
+        else:
+            rate = (np.asarray(D.eta_next) - np.asarray(D.eta)) / np.asarray(D.T_s)[:, None]
+        self.out = Affine.fit(rate, floor=self.config.rate_floor)
+
+    def fit(self, data=None, physics=None, heldout=None, target_heldout=None,
+            progress: bool = True):
+        """Train on the transition set ``data`` (D, Eq. 18) and the physics set ``physics``
+        (P, Eq. 16); returns ``self``.
+
+        Args:
+            data: D, or None (a physics-only PINN).
+            physics: P (ignored, with ``use_physics=False``), or None (N_p = 0).
+            heldout: a transition set to watch (:func:`~pinnvs.learn.learned.one_step_loss` in
+                the rate scale of ``heldout``) and to stop on with ``target_heldout``.
+        """
+        import torch
+
+        cfg = self.config
+        nx = self.layout.size
+        if not cfg.use_physics:
+            physics = None
+        if data is None and physics is None:
+            raise ValueError("nothing to fit: no physics set P and no transition set D "
+                             "(N_p + N_r = 0)")
+        if cfg.use_physics and physics is None:
+            raise ValueError(f"{self.name} needs a physics set P (N_p = 0); the data-only "
+                             "network is DataDrivenNet")
+        if data is not None:
+            check_transition_set(data, nx)
+        if physics is not None:
+            check_physics_set(physics, nx)
+        dtype = _torch_dtype(cfg.dtype)
+        threads = torch.get_num_threads()
+        torch.set_num_threads(cfg.threads)
+        try:
+            self._fit_scalings(physics, data)
+            sizes = (1 + nx + self.n_inputs,) + tuple(int(h) for h in cfg.hidden) + (nx,)
+            layers = init_layers(sizes, cfg.seed, dtype, cfg.final_scale)
+            params = [p for wb in layers for p in wb]
+            loss_fn = self._loss_fn(layers, physics, data, dtype)
+            heldout_fn = None
+            if heldout is not None:
+                scale = rate_scale_of(heldout)
+
+                def heldout_fn():
+                    self.layers = layers_to_numpy(layers)
+                    self._torch_layers = {}
+                    self.fitted = True
+                    return one_step_loss(self, heldout, scale)
+
+            from .train import lbfgs_fit
+
+            self.history = lbfgs_fit(
+                params, loss_fn, max_iter=cfg.max_iter, chunk=cfg.chunk,
+                history_size=cfg.history_size, tolerance_grad=cfg.tolerance_grad,
+                tolerance_change=cfg.tolerance_change, heldout_fn=heldout_fn,
+                target_heldout=target_heldout, progress=progress, desc=self.name)
+        finally:
+            torch.set_num_threads(threads)
+        self.layers = layers_to_numpy(layers)
+        self._torch_layers = {}
+        self.data_hash = data_hash(*self._fit_sets(physics, data))
+        self._fitted_now()
+        return self
+
+    def _fit_sets(self, physics, data):
+        return (physics, data) if self.config.use_physics else (data,)
+
+    def _loss_fn(self, layers, P, D, dtype):
+        import torch
+
+        cfg = self.config
+        inv_s = torch.as_tensor(1.0 / self.out.scale, dtype=dtype)
+        tens = lambda a: torch.as_tensor(np.asarray(a, dtype=float), dtype=dtype)  # noqa: E731
+        if D is not None:
+            TD, eD, uD, yD = tens(D.T_s), tens(D.eta), tens(D.u), tens(D.eta_next)
+        if P is not None:
+            TP, eP, uP = tens(P.T_s), tens(P.eta), tens(P.u)
+            fp = None if getattr(P, "f_p", None) is None else tens(P.f_p)
+            groups = _groups(P)
+            if cfg.residual == "printed":
+                target0 = tens(_physics_rate_numpy(P))      # f_N(eta[i], u[i]) + f_p[i]
+
+        def loss_fn():
+            total, parts = 0.0, {}
+            if P is not None:
+                phi, rate = self.phi_and_rate(TP, eP, uP, layers)
+                if cfg.residual == "printed":
+                    target = target0
+                else:
+                    target = _physics_rate_torch(groups, phi, uP, self.layout.n_points)
+                    if fp is not None:
+                        target = target + fp
+                Ep = torch.mean(((rate - target) * inv_s) ** 2)
+                total = total + cfg.physics_weight * Ep
+                parts["physics"] = float(Ep.detach())
+            if D is not None:
+                phi = self.phi(TD, eD, uD, layers)
+                Er = torch.mean((((phi - yD) / TD[:, None]) * inv_s) ** 2)
+                total = total + cfg.data_weight * Er
+                parts["data"] = float(Er.detach())
+            return total, parts
+
+        return loss_fn
+
+    # --- persistence ----------------------------------------------------------------------
+    def _arrays(self) -> dict:
+        out = {}
+        for i, (W, b) in enumerate(self.layers):
+            out[f"W{i}"], out[f"b{i}"] = W, b
+        return out
+
+    def _meta(self) -> dict:
+        return {"n_points": self.layout.n_points, "T_scale": self.T_scale,
+                "n_layers": len(self.layers), "in_eta": self.in_eta.to_dict(),
+                "in_u": self.in_u.to_dict(), "out": self.out.to_dict()}
+
+    def _restore(self, arrays, meta) -> None:
+        from ..augmented import StateLayout
+
+        self.layout = StateLayout(meta["n_points"])
+        self.T_scale = float(meta["T_scale"])
+        self.in_eta, self.in_u = Affine.from_dict(meta["in_eta"]), Affine.from_dict(meta["in_u"])
+        self.out = Affine.from_dict(meta["out"])
+        self.layers = [(np.asarray(arrays[f"W{i}"], float), np.asarray(arrays[f"b{i}"], float))
+                       for i in range(meta["n_layers"])]
+        self._torch_layers = {}
+
+
+class PINN(_FlowNet):
+    """The physics-informed flow map ``Phi(T, eta, u; w)`` (Eqs. 16, 18, 19).
+
+    >>> from pinnvs.learn.flow import PINN, PINNConfig
+    >>> PINN(PINNConfig(hidden=(32, 32))).config.residual
+    'flow'
+    """
+
+    name = "PINN"
+
+
+class DataDrivenNet(_FlowNet):
+    """The data-driven network of [24]: the PINN's architecture, no nominal model, no physics
+    loss (``use_physics=False``), trained on D alone."""
+
+    name = "data-driven"
+
+    def __init__(self, config: PINNConfig | None = None, n_points: int = 4):
+        from dataclasses import replace
+
+        super().__init__(replace(config or PINNConfig(), use_physics=False), n_points)
+
+
+# --- the physics the loss enforces: one nominal model a group of P ---------------------------
+def _groups(P):
+    g = np.asarray(P.group)
+    return [(np.flatnonzero(g == k), m) for k, m in enumerate(P.physics) if np.any(g == k)]
+
+
+def _rate_of(model, eta, u):
+    return advs_derivative(eta, u, model=model.model, n_points=model.layout.n_points,
+                           params=model.params, f_px=model.f_px)
+
+
+def _physics_rate_numpy(P) -> np.ndarray:
+    """``f_N(eta[i], u[i]) + f_p[i]`` over P (NumPy), each row with its group's nominal model."""
+    eta, u = np.asarray(P.eta, float), np.asarray(P.u, float)
+    out = np.empty_like(eta)
+    for idx, m in _groups(P):
+        out[idx] = _rate_of(m, eta[idx], u[idx])
+    if getattr(P, "f_p", None) is not None:
+        out = out + np.asarray(P.f_p, float)
+    return out
+
+
+@lru_cache(maxsize=32)
+def vector_field_replay(model) -> TorchReplay:
+    """The nominal vector field of ``model`` (a NominalADVSModel) as CasADi ``SX``, replayed on
+    torch batches (:class:`~pinnvs.learn.replay.TorchReplay`): the same equations, simplified."""
+    import casadi as ca
+
+    nx = model.layout.size
+    x, u = ca.SX.sym("eta", nx), ca.SX.sym("u", 6)
+    return TorchReplay(ca.Function("f_N", [x, u], [_rate_of(model, x, u)]))
+
+
+def _physics_rate_torch(groups, eta, u, n_points):
+    """``f_N(eta, u)`` on torch batches, each row with its group's nominal model."""
+    import torch
+
+    if len(groups) == 1:
+        return vector_field_replay(groups[0][1])(eta, u)
+    out = torch.zeros_like(eta)
+    for idx, m in groups:
+        it = torch.as_tensor(idx)
+        out = out.index_put((it,), vector_field_replay(m)(eta[it], u[it]))
+    return out

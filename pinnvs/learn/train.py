@@ -1,0 +1,119 @@
+"""Full-batch L-BFGS with a strong-Wolfe line search (Section V-B), with progress and stopping.
+
+One loop serves every network here (PINN, data-driven net, KNODE): the caller passes the
+trainable tensors and a function returning the scalar training loss (and, optionally, a
+held-out loss to watch). Training runs in chunks of ``chunk`` L-BFGS iterations (the optimiser
+keeps its curvature history across chunks); after each chunk the held-out loss is evaluated,
+the history recorded and the stopping rules checked:
+
+* ``max_iter`` iterations done;
+* the held-out loss at or below ``target_heldout`` (the benchmark's "time to a fixed held-out
+  loss");
+* L-BFGS stopped making progress (its own ``tolerance_grad`` / ``tolerance_change``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import time
+from typing import Callable
+
+__all__ = ["TrainHistory", "lbfgs_fit"]
+
+
+@dataclass
+class TrainHistory:
+    """What training did, one entry a chunk.
+
+    Attributes:
+        iteration: L-BFGS iterations done; seconds: wall-clock time since the start [s];
+        loss: the training loss; heldout: the held-out loss (or NaN);
+        parts: the loss's named parts (e.g. ``{"physics": ..., "data": ...}``) per chunk;
+        stopped: why training stopped; seconds_total [s].
+    """
+
+    iteration: list[int] = field(default_factory=list)
+    seconds: list[float] = field(default_factory=list)
+    loss: list[float] = field(default_factory=list)
+    heldout: list[float] = field(default_factory=list)
+    parts: list[dict] = field(default_factory=list)
+    stopped: str = ""
+    seconds_total: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in ("iteration", "seconds", "loss", "heldout", "parts",
+                                               "stopped", "seconds_total")}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainHistory":
+        return cls(**d)
+
+
+def lbfgs_fit(params: list, loss_fn: Callable[[], tuple], *, max_iter: int, chunk: int = 25,
+              history_size: int = 50, tolerance_grad: float = 1e-10,
+              tolerance_change: float = 1e-14, heldout_fn: Callable[[], float] | None = None,
+              target_heldout: float | None = None, progress: bool = True,
+              desc: str = "L-BFGS") -> TrainHistory:
+    """Minimise ``loss_fn()`` over ``params`` by full-batch L-BFGS (strong Wolfe).
+
+    Args:
+        params: trainable torch tensors (``requires_grad``).
+        loss_fn: ``() -> (loss, parts)``, ``loss`` a scalar tensor, ``parts`` a dict of floats.
+        max_iter: L-BFGS iterations in all (each may evaluate the loss several times).
+        chunk: iterations between held-out checks and progress updates.
+        heldout_fn: ``() -> float``, the held-out loss (no gradient), or None.
+        target_heldout: stop once the held-out loss is at or below it.
+    """
+    import torch
+    from tqdm.auto import tqdm
+
+    if max_iter < 1:
+        raise ValueError(f"max_iter must be >= 1, got {max_iter}")
+    opt = torch.optim.LBFGS(params, lr=1.0, max_iter=chunk, history_size=history_size,
+                            tolerance_grad=tolerance_grad, tolerance_change=tolerance_change,
+                            line_search_fn="strong_wolfe")
+    hist = TrainHistory()
+    last = {}
+
+    def closure():
+        opt.zero_grad()
+        loss, parts = loss_fn()
+        loss.backward()
+        last["loss"], last["parts"] = float(loss.detach()), parts
+        return loss
+
+    t0 = time.perf_counter()
+    done = 0
+    bar = tqdm(total=max_iter, desc=desc, disable=not progress, leave=False)
+    try:
+        while True:
+            want = min(chunk, max_iter - done)
+            opt.param_groups[0]["max_iter"] = want
+            opt.param_groups[0]["max_eval"] = 10 * want
+            state = opt.state[opt._params[0]]
+            evals0 = state.get("func_evals", 0)
+            opt.step(closure)
+            state = opt.state[opt._params[0]]
+            n_iter = state.get("n_iter", 0)
+            step, used = n_iter - done, state.get("func_evals", 0) - evals0
+            done = n_iter
+            ho = float(heldout_fn()) if heldout_fn is not None else float("nan")
+            hist.iteration.append(done)
+            hist.seconds.append(time.perf_counter() - t0)
+            hist.loss.append(last["loss"])
+            hist.heldout.append(ho)
+            hist.parts.append(dict(last["parts"]))
+            bar.update(step)
+            bar.set_postfix(loss=f"{last['loss']:.3g}", heldout=f"{ho:.3g}")
+            if target_heldout is not None and ho <= target_heldout:
+                hist.stopped = "target held-out loss reached"
+                break
+            if done >= max_iter:
+                hist.stopped = "max_iter"
+                break
+            if step < want and used < 10 * want:
+                hist.stopped = "converged (L-BFGS tolerances)"
+                break
+    finally:
+        bar.close()
+    hist.seconds_total = time.perf_counter() - t0
+    return hist
