@@ -12,7 +12,8 @@
 * ``"casadi"``: the same graph run by CasADi's SX virtual machine (no compiler needed);
 * ``"model"``: the model's own batched NumPy ``step`` and ``linearize`` (a learned model that
   writes its Jacobians in closed form from its weights, e.g. an MLP through BLAS, is faster
-  this way than through any expression graph); ``"auto"`` picks it when the model's class
+  this way than through any expression graph; an optional
+  ``step_and_linearize(eta, u, T) -> (F, A, B)`` gives both in one pass); ``"auto"`` picks it when the model's class
   overrides :meth:`~pinnvs.learn.base.DiscreteModel.linearize`, else ``"compiled"`` when a
   C compiler builds the graph, else ``"casadi"``.
 
@@ -137,8 +138,12 @@ class StageDerivatives:
             raise ValueError(f"eta must be (N, {self.nx}) and u (N, {self.nu}), got "
                              f"{eta.shape} and {u.shape}")
         if self.backend == "model":
-            Fo = np.asarray(self.model.step(eta, u, self.T_s), dtype=float)
-            A, B = self.model.linearize(eta, u, self.T_s)
+            both = getattr(self.model, "step_and_linearize", None)
+            if both is not None:     # one pass for F and its Jacobians, if the model has it
+                Fo, A, B = both(eta, u, self.T_s)
+            else:
+                Fo = np.asarray(self.model.step(eta, u, self.T_s), dtype=float)
+                A, B = self.model.linearize(eta, u, self.T_s)
             return Fo, np.concatenate([A, B], axis=2)
         Fo = np.empty((N, self.nx))
         Jo = np.empty((N, self.nx, self.nx + self.nu))
