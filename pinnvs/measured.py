@@ -15,15 +15,26 @@ How each part of ``eta`` is measured (choices of ours; the paper does not say):
   body ``-z``, so the camera at ``t_bc`` is ``h = rho R_zz + (R (t_bc - t_br))_z`` above the
   point the ray hits (``R`` = ``R_world_body`` of the estimate). The ray's footprint is seen by
   the camera at the pixel of ``X_c = R_bc^T (t_br - t_bc - rho e_z)`` (independent of the
-  attitude); when the marker is visible and that pixel lies outside the marker itself (the
-  ray may pass beside the target and read the vehicle's chassis or the ground: the white plate
-  around the marker is only 6 cm wider, and a ray just past it read 0.19 m long in a test
-  flight), or when the range is NaN
-  (no return), ``h`` comes from the marker instead: each corner's ray ``R_wc (u/f, v/f, 1)``
-  meets the plane ``h`` below the camera at ``h g_i`` with ``g_i = d_i / (-d_iz)``, and the
-  known side ``s`` gives ``h = 4 s / sum_i |g_i - g_(i+1)|`` (exact for a perfect camera and
-  attitude; scales with a focal-length error). No range and no marker: ``h`` is NaN.
-  ``h_source="marker"`` always uses the marker.
+  attitude, and near the image centre, so the test below barely depends on the focal length).
+  A reading counts as the target plane's when it agrees within ``h_gate_m`` (0.08 m) with
+  the height predicted from the last accepted one (the trapezoid of ``h_dot`` since): the
+  ground lies 0.30 m below the marker plane, so a ray that passes beside the target is
+  refused, while the vehicle's wobble over the plate keeps its readings (the chassis, 4.4 cm
+  below the plate on a 4 cm strip, passes the gate: an error we accept). With no prediction to
+  compare with (the start, or after a long coast) a reading is accepted only when its
+  footprint pixel lies inside the white plate around the marker (``target_side_m``, 0.60 m:
+  the 0.62 m plate less a centimetre a side, scaled from the marker's corners in the image)
+  or the marker is not in view to tell. A refused reading (or none) makes ``h`` **coast**:
+  the prediction (``"coast"``), for at most ``h_coast_s`` (1 s) after the last accepted
+  reading. Beyond that, or with no range at all (NaN: no return within 40 m),
+  ``h`` comes from the marker (``"marker"``): each corner's ray ``R_wc (u/f, v/f, 1)`` meets
+  the plane ``h`` below the camera at ``h g_i`` with ``g_i = d_i / (-d_iz)``, and the known
+  side ``s`` gives ``h = 4 s / sum_i |g_i - g_(i+1)|``, exact for a calibrated camera and a
+  perfect attitude but off by the focal length's error (``h f_nominal / f_true``: 3.3 times
+  at the 70 % miscalibration). No range, no recent reading and no marker: ``h`` is NaN
+  (``"none"``). ``h_source="marker"`` always uses the marker. :attr:`ADVSStateEstimator.h_source`
+  says which one gave each sample (a data set should not pair samples across a change of
+  source: :func:`advs_states_from_log` returns it).
 * ``h_dot`` [m/s]: the camera's vertical velocity from the state estimate,
   ``(v + R (w x t_bc))_z`` (no differentiation).
 * ``r`` [px]: the corners as the camera gives them (ArUco order, relative to the principal
@@ -178,10 +189,13 @@ class ADVSStateEstimator:
             ``t_body_cam_m`` (the mount's drawing, which the runner passes).
         t_body_range_m: range sensor position in the body frame [m].
         target_side_m: side of the square around the marker's centre, on the target plane,
-            inside which the range ray's footprint counts as on the target [m] (default: the
-            marker itself).
-        h_source: ``"range"`` (range sensor, marker where the ray misses the target) or
-            ``"marker"``.
+            inside which the range ray's footprint counts as on the target [m] (default 0.60:
+            the simulator's 0.62 m plate less a margin).
+        h_gate_m: a range-derived height further than this from the coasted prediction is
+            another surface [m].
+        h_source: ``"range"`` (range sensor; coasting, then the marker, where the ray misses
+            the target) or ``"marker"``.
+        h_coast_s: longest coast of ``h`` on ``h_dot`` after the last on-target range [s].
         rate_filter_tau_s: time constant of the pixel-rate filter [s] (0: 2-point difference).
         max_frame_gap_s: longest gap between two frames that still gives a rate [s].
         max_pixel_rate_px_s: a corner moving faster than this between two frames is a
@@ -192,8 +206,10 @@ class ADVSStateEstimator:
     def __init__(self, n_points: int = 4, f_px: float | None = None,
                  params: MultirotorParams = TABLE_I, marker_size_m: float | None = None,
                  R_body_cam=R_BODY_CAM_NOMINAL, t_body_cam_m=None,
-                 t_body_range_m=_T_BODY_RANGE_M, target_side_m: float | None = None,
-                 h_source: str = "range", rate_filter_tau_s: float = 0.0,
+                 t_body_range_m=_T_BODY_RANGE_M, target_side_m: float = 0.60,
+                 h_gate_m: float = 0.08,
+                 h_source: str = "range", h_coast_s: float = 1.0,
+                 rate_filter_tau_s: float = 0.0,
                  max_frame_gap_s: float = 0.1, max_pixel_rate_px_s: float = 3000.0,
                  unwrap_yaw: bool = True):
         if not 1 <= int(n_points) <= 4:
@@ -214,9 +230,15 @@ class ADVSStateEstimator:
         self.R_body_cam = np.asarray(R_body_cam, dtype=float).reshape(3, 3)
         self.t_body_cam_m = None if t_body_cam_m is None else np.asarray(t_body_cam_m, float)
         self.t_body_range_m = np.asarray(t_body_range_m, dtype=float).reshape(3)
-        self.target_side_m = float(self.marker_size_m if target_side_m is None
-                                   else target_side_m)
+        self.target_side_m = float(target_side_m)
+        if not (self.target_side_m > 0 and h_gate_m > 0):
+            raise ValueError(f"target_side_m and h_gate_m [m] must be > 0, got "
+                             f"{target_side_m!r}, {h_gate_m!r}")
+        self.h_gate_m = float(h_gate_m)
         self.h_source_mode = h_source
+        if not h_coast_s >= 0:
+            raise ValueError(f"h_coast_s [s] must be >= 0, got {h_coast_s!r}")
+        self.h_coast_s = float(h_coast_s)
         self.rate_filter_tau_s = float(rate_filter_tau_s)
         self.max_frame_gap_s = float(max_frame_gap_s)
         if not max_pixel_rate_px_s > 0:
@@ -233,6 +255,8 @@ class ADVSStateEstimator:
         self._r: np.ndarray | None = None    # its first n corners, flat (2n,)
         self._r_dot: np.ndarray | None = None
         self._psi_prev: float | None = None
+        self._h_last: tuple[float, float, float] | None = None   # (t, h, h_dot) of the last h
+        self._t_on_target = -math.inf                            # last on-target range
         self.valid = False
         self.h_source = "none"
         self.image_age_s = math.nan
@@ -261,6 +285,13 @@ class ADVSStateEstimator:
             self._uv, self._r = uv[:4].copy(), r
         self._image_t = image_t
 
+    def _h_predicted(self, t: float, h_dot: float) -> float:
+        """The last range/coast height carried to ``t`` by the trapezoid of ``h_dot``."""
+        if self._h_last is None:
+            return math.nan
+        t0, h0, hd0 = self._h_last
+        return h0 + 0.5 * (hd0 + h_dot) * (t - t0)
+
     def update(self, obs: Observation) -> np.ndarray:
         """``eta`` ``(4n+8,)`` at ``obs.t`` (NaN where not measured; see :attr:`valid`)."""
         image_t = float(obs.image_t)
@@ -276,24 +307,36 @@ class ADVSStateEstimator:
         t_bc = (np.asarray(obs.t_body_cam_m, dtype=float) if self.t_body_cam_m is None
                 else self.t_body_cam_m)
         h_dot = float(obs.v_world[2]) + float(R[2] @ np.cross(w, t_bc))
-        # h: the range ray where it lands on the target, else the marker
+        # h: the range ray where it lands on the target, else coast, else the marker
         R_wc = R @ self.R_body_cam
         h, src = math.nan, "none"
         rng = float(obs.range_m)
         if self.h_source_mode == "range" and math.isfinite(rng):
-            on_target = True
-            if self._uv is not None:
-                Xc = self.R_body_cam.T @ (self.t_body_range_m - t_bc - np.array([0.0, 0.0, rng]))
-                if Xc[2] > 0:
-                    foot = self.f_px * Xc[:2] / Xc[2]
-                    c = self._uv.mean(axis=0)
-                    side = c + (self._uv - c) * (self.target_side_m / self.marker_size_m)
-                    on_target = _inside_convex(foot, side)
-            if on_target:
-                h, src = range_height_m(rng, R, t_bc, self.t_body_range_m), "range"
+            h_r = range_height_m(rng, R, t_bc, self.t_body_range_m)
+            h_pred = (self._h_predicted(float(obs.t), h_dot)
+                      if float(obs.t) - self._t_on_target <= self.h_coast_s else math.nan)
+            if math.isnan(h_pred):      # nothing to compare with: the ray must be on the plate
+                ok = True
+                if self._uv is not None:
+                    Xc = self.R_body_cam.T @ (self.t_body_range_m - t_bc
+                                              - np.array([0.0, 0.0, rng]))
+                    if Xc[2] > 0:
+                        foot = self.f_px * Xc[:2] / Xc[2]
+                        c = self._uv.mean(axis=0)
+                        side = c + (self._uv - c) * (self.target_side_m / self.marker_size_m)
+                        ok = _inside_convex(foot, side)
+            else:
+                ok = abs(h_r - h_pred) <= self.h_gate_m
+            if ok:
+                h, src = h_r, "range"
+                self._t_on_target = float(obs.t)
+        if (src == "none" and self.h_source_mode == "range" and self._h_last is not None
+                and float(obs.t) - self._t_on_target <= self.h_coast_s):
+            h, src = self._h_predicted(float(obs.t), h_dot), "coast"
         if src == "none" and self._uv is not None:
             h = marker_height_m(self._uv, R_wc, self.f_px, self.marker_size_m)
             src = "marker" if math.isfinite(h) else "none"
+        self._h_last = (float(obs.t), h, h_dot) if src in ("range", "coast") else None
         self.h_source = src
         lay = self.layout
         eta = np.full(lay.size, np.nan)
@@ -351,8 +394,8 @@ def advs_inputs_from_log(log) -> np.ndarray:
     return np.column_stack([F[:, 2], F[:, 0], F[:, 1], M])
 
 
-def advs_states_from_log(log, estimator: ADVSStateEstimator | None = None, **kwargs
-                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def advs_states_from_log(log, estimator: ADVSStateEstimator | None = None,
+                         return_h_source: bool = False, **kwargs) -> tuple[np.ndarray, ...]:
     """Run :class:`ADVSStateEstimator` over a log's measured columns (never ``log.truth``).
 
     Args:
@@ -362,7 +405,8 @@ def advs_states_from_log(log, estimator: ADVSStateEstimator | None = None, **kwa
             and ``kwargs``.
     Returns:
         ``t (N,)`` [s], ``eta (N, 4n+8)``, ``u (N, 6)`` [N, N m] (:func:`advs_inputs_from_log`),
-        ``valid (N,)`` bool.
+        ``valid (N,)`` bool; with ``return_h_source``, also ``h_source (N,)``: which sensor
+        gave ``h`` (``"range"``, ``"coast"``, ``"marker"``, ``"none"``).
     """
     if not log.has_image:
         raise ValueError("advs_states_from_log needs the image columns u1 v1 ... u4 v4 [px]")
@@ -392,10 +436,14 @@ def advs_states_from_log(log, estimator: ADVSStateEstimator | None = None, **kwa
     t_bc = estimator.t_body_cam_m if estimator.t_body_cam_m is not None else np.zeros(3)
     eta = np.empty((len(t), estimator.layout.size))
     valid = np.zeros(len(t), dtype=bool)
+    src = np.empty(len(t), dtype="<U6")
     for k in range(len(t)):
         obs = Observation(t=float(t[k]), p_world=P[k], v_world=V[k], q_wb=Q[k], w_body=W[k],
                           uv_px=UV[k], visible=bool(vis[k]), image_t=float(image_t[k]),
                           range_m=float(rng[k]), t_body_cam_m=t_bc)
         eta[k] = estimator.update(obs)
         valid[k] = estimator.valid
+        src[k] = estimator.h_source
+    if return_h_source:
+        return t, eta, advs_inputs_from_log(log), valid, src
     return t, eta, advs_inputs_from_log(log), valid

@@ -35,7 +35,7 @@ def test_physics_points_inside_the_image_and_the_envelope():
     m = env.image_margin_px
     assert np.all(np.abs(r[:, 0::2]) < CAMERA.width_px / 2 - m)
     assert np.all(np.abs(r[:, 1::2]) < CAMERA.height_px / 2 - m)
-    assert np.all((P.eta[:, 0] >= 1.0) & (P.eta[:, 0] <= 6.0))
+    assert np.all((P.eta[:, 0] >= env.h_m[0]) & (P.eta[:, 0] <= env.h_m[1]))
     assert np.all(np.abs(P.eta[:, 1]) <= env.v_z_max_mps)
     eul = P.eta[:, lay.euler]
     assert np.all(np.hypot(eul[:, 0], eul[:, 1]) <= env.tilt_max_rad)
@@ -54,7 +54,7 @@ def test_physics_points_inside_the_image_and_the_envelope():
         h = marker_height_m(r[k].reshape(4, 2), R_wc, CAMERA.f_px, CAMERA.marker_size_m)
         assert h == pytest.approx(P.eta[k, 0], rel=1e-9)
     # the envelope is used, not a corner of it: heights and pixels spread over it
-    assert P.eta[:, 0].min() < 1.5 and P.eta[:, 0].max() > 5.5
+    assert P.eta[:, 0].min() < 1.0 and P.eta[:, 0].max() > 5.5
     assert np.abs(r[:, 0::2]).max() > 0.8 * (CAMERA.width_px / 2)
 
 

@@ -101,12 +101,20 @@ def test_measured_state_matches_the_true_pose(static_flight):
 
 def test_pixels_exact_on_a_moving_target():
     log = fly("lemniscate", duration_s=3.0, truth=True)
-    t, eta, u, valid = advs_states_from_log(log)
+    t, eta, u, valid, src = advs_states_from_log(log, return_h_source=True)
     ref = _true_states(log)
     assert valid.sum() > 0.9 * len(t)
     np.testing.assert_allclose(eta[valid][:, LAY.r], ref[valid][:, LAY.r], atol=1e-9)
-    # the range ray falls on the marker here: h to the 2 ms range staleness
-    assert np.max(np.abs(eta[valid, 0] - ref[valid, 0])) < 2e-3
+    # h: read from the range sensor on the target plane (2 ms stale), or coasted on h_dot
+    # where the ray passes beside the target (then it would read the ground, 0.3 m lower)
+    rng = valid & (src == "range")
+    coast = valid & (src == "coast")
+    assert rng.sum() > 10
+    # (a ray on the plate's 4 mm edge reads up to its thickness long)
+    assert np.max(np.abs(eta[rng, 0] - ref[rng, 0])) < 5e-3
+    if coast.any():
+        assert np.max(np.abs(eta[coast, 0] - ref[coast, 0])) < 1e-2
+    assert np.max(np.abs(eta[valid, 0] - ref[valid, 0])) < 0.05   # never the ground
 
 
 @pytest.mark.parametrize("camera_hz", [50.0, 30.0])
@@ -146,12 +154,21 @@ def test_not_visible_and_no_range(static_flight):
     assert valid[56:].all() and valid[1:50].all()
     assert np.isnan(eta[50:55][:, LAY.r]).all() and np.isnan(eta[50:56][:, LAY.r_dot]).all()
     assert np.isfinite(eta[50:55, 0]).all()              # h from the range still
-    # no range: h from the marker's apparent size and the attitude (exact here)
+    # no range: h coasts on h_dot for up to 1 s, then comes from the marker's apparent size
+    # and the attitude (exact here: a calibrated camera and a perfect estimate)
     ref = _true_states(log)
-    lg2 = _with(log, list(range(20, 40)), depth=np.nan)
-    t2, eta2, _, valid2 = advs_states_from_log(lg2)
-    assert valid2[20:40].all()
-    np.testing.assert_allclose(eta2[20:40, 0], ref[20:40, 0], atol=1e-9)
+    lg2 = _with(log, list(range(100, 180)), depth=np.nan)
+    t2, eta2, _, valid2, src = advs_states_from_log(lg2, return_h_source=True)
+    assert valid2[100:180].all()
+    # (the vehicle starts off the marker: the ray misses it and, with nothing to coast from,
+    # h comes from the marker until the vehicle is over it)
+    assert set(src[:100]) == {"marker", "range"} and src[99] == "range"
+    assert set(src[180:]) == {"range"}
+    coast = np.flatnonzero(src == "coast")
+    assert coast.tolist() == list(range(100, 150))          # 1 s at 50 Hz after row 99
+    np.testing.assert_allclose(eta2[coast, 0], ref[coast, 0], atol=2e-3)
+    assert set(src[150:180]) == {"marker"}
+    np.testing.assert_allclose(eta2[150:180, 0], ref[150:180, 0], atol=1e-9)
     # neither: h NaN, invalid
     lg3 = _with(lg, lost, depth=np.nan)
     _, eta3, _, valid3 = advs_states_from_log(lg3)

@@ -94,7 +94,9 @@ class Envelope:
     at most, yaw moment 0.055 N m at most).
 
     Attributes:
-        h_m: camera height above the marker plane [m] (the issue's 1-6 m).
+        h_m: camera height above the marker plane [m]: 0.5-6 m (the tracking task flies at
+            3-5 m; landings are measured down to about 0.55 m, where the marker stops fitting
+            the image).
         tilt_max_rad: largest tilt ``sqrt(phi^2 + theta^2)`` [rad].
         v_xy_max_mps: horizontal speed relative to the marker [m/s]; v_z_max_mps: |h_dot|.
         rate_rp_max_radps, rate_yaw_max_radps: |roll, pitch rate|, |yaw rate| [rad/s].
@@ -104,7 +106,7 @@ class Envelope:
         image_margin_px: every corner at least this far inside the image edge [px].
     """
 
-    h_m: tuple[float, float] = (1.0, 6.0)
+    h_m: tuple[float, float] = (0.5, 6.0)
     tilt_max_rad: float = 0.3
     v_xy_max_mps: float = 2.0
     v_z_max_mps: float = 1.0
@@ -445,11 +447,17 @@ class TransitionConfig:
         duration_s: flight length [s] (a landing ends 0.5 s after touch-down).
         land_fraction: share of pool flights that land (the rest track).
         trajectories, radii_m, speeds_mps, altitudes_m: what a pool flight's path is drawn from.
+        land_speeds_mps: the AGV's speed on a landing flight [m/s] (the image PID descends
+            only once centred and moving with the AGV within 0.1 m/s: on an AGV at 0.75-1 m/s
+            it did not get down in 20 s, at 0-0.5 m/s it lands in 10-12 s).
         start_offset_max_m: start offset from the AGV, uniform in a disk [m].
         focal_error_max: ``e``: a real flight's camera has ``f_true = U[1 - e, 1 + e] f``.
         real_estimator, gazebo_estimator: ``"perfect"``, ``"typical"`` or ``"ekf_like"``
             (:class:`pinnvs.sim.plant.EstimatorNoise`).
         camera: ``"projected"`` or ``"rendered"``.
+        h_sources: where a kept sample's height may come from (:mod:`pinnvs.measured`:
+            ``"range"``, ``"coast"``, ``"marker"``); default the range sensor only.
+        rate_filter_tau_s: the pixel-rate filter of the estimator [s] (0: 2-point difference).
         log_hz: log rate [Hz]; steps: pair offsets ``s`` (``T = s / log_hz``; ``s > 1`` holds
             the first input over the whole step, an approximation).
         gazebo_fraction: the Gazebo share of D's training subsets,
@@ -467,11 +475,14 @@ class TransitionConfig:
     radii_m: tuple[float, ...] = (1.0, 2.0, 2.5)
     speeds_mps: tuple[float, ...] = (0.5, 0.75, 1.0)
     altitudes_m: tuple[float, ...] = (3.0, 4.0, 5.0)
+    land_speeds_mps: tuple[float, ...] = (0.0, 0.25, 0.5)
     start_offset_max_m: float = 0.5
     focal_error_max: float = 0.7
     real_estimator: str = "ekf_like"
     gazebo_estimator: str = "perfect"
     camera: str = "projected"
+    h_sources: tuple[str, ...] = ("range", "coast")
+    rate_filter_tau_s: float = 0.0
     log_hz: float = 50.0
     steps: tuple[int, ...] = (1,)
     gazebo_fraction: float = 0.1
@@ -496,6 +507,13 @@ class TransitionConfig:
         if not 0 <= self.focal_error_max < 1:
             raise ValueError(f"TransitionConfig.focal_error_max must be in [0, 1), got "
                              f"{self.focal_error_max}")
+        bad = set(self.h_sources) - {"range", "coast", "marker"}
+        if not self.h_sources or bad:
+            raise ValueError(f"TransitionConfig.h_sources must name some of 'range', 'coast', "
+                             f"'marker', got {self.h_sources!r}")
+        if not self.rate_filter_tau_s >= 0:
+            raise ValueError(f"TransitionConfig.rate_filter_tau_s must be >= 0 s, got "
+                             f"{self.rate_filter_tau_s!r}")
         if not self.log_hz > 0:
             raise ValueError(f"TransitionConfig.log_hz must be > 0 Hz, got {self.log_hz}")
         if not self.steps or any(not (isinstance(s, int) and s >= 1) for s in self.steps):
@@ -505,9 +523,10 @@ class TransitionConfig:
             if getattr(self, name) not in ("perfect", "typical", "ekf_like"):
                 raise ValueError(f"TransitionConfig.{name} must be 'perfect', 'typical' or "
                                  f"'ekf_like', got {getattr(self, name)!r}")
-        if not (self.trajectories and self.radii_m and self.speeds_mps and self.altitudes_m):
-            raise ValueError("TransitionConfig: trajectories, radii_m, speeds_mps and "
-                             "altitudes_m must each name at least one value")
+        if not (self.trajectories and self.radii_m and self.speeds_mps and self.altitudes_m
+                and self.land_speeds_mps):
+            raise ValueError("TransitionConfig: trajectories, radii_m, speeds_mps, "
+                             "land_speeds_mps and altitudes_m must each name at least one value")
 
     def replace(self, **changes) -> "TransitionConfig":
         return dataclasses.replace(self, **changes)
@@ -530,7 +549,8 @@ def flight_plan(config: TransitionConfig) -> tuple[FlightSpec, ...]:
                 task = "land" if rng.uniform() < config.land_fraction else "track"
                 traj = str(rng.choice(config.trajectories))
                 radius = float(rng.choice(config.radii_m))
-                speed = float(rng.choice(config.speeds_mps))
+                speed = float(rng.choice(config.land_speeds_mps if task == "land"
+                                         else config.speeds_mps))
                 alt = float(rng.choice(config.altitudes_m))
             out.append(FlightSpec(
                 index=len(out), source=source, task=task, trajectory=traj, radius_m=radius,
@@ -569,15 +589,21 @@ def fly_flight(spec: FlightSpec, config: TransitionConfig, truth: bool = False):
                truth=truth)
 
 
-def transitions_from_log(log, steps=(1,), n_points: int = 4) -> dict[str, np.ndarray]:
+def transitions_from_log(log, steps=(1,), n_points: int = 4,
+                         h_sources=("range", "coast"), rate_filter_tau_s: float = 0.0
+                         ) -> dict[str, np.ndarray]:
     """Eq. 18's pairs from one log's measured columns (:func:`pinnvs.measured.advs_states_from_log`).
 
-    A pair ``(eta[j], u[j], eta[j+s])`` is kept when every sample ``j .. j+s`` is valid;
+    A pair ``(eta[j], u[j], eta[j+s])`` is kept when every sample ``j .. j+s`` is valid and
+    has its height from one of ``h_sources`` (default: the range sensor, read or coasted; the
+    marker's apparent size is off by the camera's focal error, so it is left out);
     ``T = s dt`` with the sidecar's ``dt``. Returns ``t, T_s, eta, u, eta_next, j`` arrays.
     """
     from ..measured import advs_states_from_log
 
-    t, eta, u, valid = advs_states_from_log(log, n_points=n_points)
+    t, eta, u, valid, src = advs_states_from_log(log, return_h_source=True, n_points=n_points,
+                                                 rate_filter_tau_s=rate_filter_tau_s)
+    valid = valid & np.isin(src, list(h_sources))
     dt = float(log.meta["dt"])
     c = np.concatenate([[0], np.cumsum(~valid)])   # invalid samples before each index
     rows = {k: [] for k in ("t", "T_s", "eta", "u", "eta_next", "j")}
@@ -748,7 +774,8 @@ def _build_transition_columns(config, plan, folder: Path | None, progress: bool
         log = fly_flight(spec, config)
         if folder is not None:
             save_log(log, _log_path(folder, spec))
-        tr = transitions_from_log(log, config.steps, config.n_points)
+        tr = transitions_from_log(log, config.steps, config.n_points, config.h_sources,
+                                  config.rate_filter_tau_s)
         m = tr["T_s"].size
         parts.append({"flight": np.full(m, spec.index, dtype=np.int64),
                       "source": np.full(m, spec.source, dtype="<U6"),
