@@ -342,3 +342,36 @@ def test_clean_flight_and_a_marker_never_in_view(tmp_path):
     _assert_units(figs)
     assert not any("px" in xl + yl for _, xl, yl in _axes_labels(figs))
     assert "never in view" in soup.get_text()
+
+
+#: pyulog's test logs: in the repository, or in the shared folder beside the checkout
+ULOG_FIXTURES = next((p for p in (Path(__file__).resolve().parent / "fixtures" / "ulog",
+                                  Path(__file__).resolve().parents[1] / "shared" / "fixtures"
+                                  / "ulog",
+                                  Path(__file__).resolve().parents[2] / "shared" / "fixtures"
+                                  / "ulog") if p.is_dir()), Path("/work/shared/fixtures/ulog"))
+
+
+def test_ulog_input_gets_the_page(tmp_path):
+    """PX4 ULog input (pyulog's public test logs, not our simulator's). Both fixtures are on
+    the ground: the command line writes a page that says so (the same style, nothing
+    external, no figures). The page for a diagnosed ULog is the page of any log (the import
+    makes a FlightLog first): forced through the diagnosis, the SITL fixture's log (125 Hz,
+    no image columns) gets it, with units on every axis and no image panels."""
+    pytest.importorskip("pinnvs.px4.ulog", reason="the ULog import is not in this build")
+    ulg = ULOG_FIXTURES / "px4_sitl_tagged_groundtruth.ulg"
+    if not ulg.exists():
+        pytest.skip(f"no ULog fixture at {ulg}")
+    out = tmp_path / "ground"
+    assert main(["diagnose", str(ulg), "--report", str(out)]) == 0
+    soup = BeautifulSoup((out / "index.html").read_text(encoding="utf-8"), "html.parser")
+    assert not _external_loads(soup)
+    assert "not airborne" in soup.find(class_="verdict").get_text()
+    assert ulg.name in soup.find("h1").get_text() and not soup.find_all("figure")
+    log = load_log(ulg)
+    d = diagnose(log)
+    soup = _check_page(write_report(d, tmp_path / "forced", log_name=ulg.name), d)
+    figs = report_figures(d)
+    _assert_units(figs)
+    assert not any("px" in xl + yl for _, xl, yl in _axes_labels(figs))
+    assert "no image columns" in soup.get_text()

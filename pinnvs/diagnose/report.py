@@ -16,7 +16,9 @@ bottom:
 5. the figures, each in a ``<figure>`` with a numbered ``<figcaption>``: residuals over time,
    where the model fails, each effect against the residual it explains, before/after.
 
-A log without image columns gets no image panels (the channels are absent, not empty).
+A log without image columns gets no image panels (the channels are absent, not empty). A log
+that is not diagnosed (a PX4 log of a vehicle that never leaves the ground) gets a page that
+says why (:func:`write_notice`).
 """
 from __future__ import annotations
 
@@ -31,7 +33,8 @@ import numpy as np
 
 from . import plots
 
-__all__ = ["render_html", "write_report", "report_figures", "verdict_text"]
+__all__ = ["render_html", "write_report", "report_figures", "verdict_text", "render_notice",
+           "write_notice"]
 
 #: the dpi figures are rendered at: 10 in wide -> 1000 px, the page's content width
 DPI = 100
@@ -293,6 +296,42 @@ The error beyond noise is sqrt(max(error² − floor², 0)): what a model can st
 window {d.smooth_s:g} s · this page is self-contained and needs no network.</footer>
 </main></body></html>
 """
+
+
+def render_notice(log_name: str, headline: str, reasons=(), log=None) -> str:
+    """A report page for a log that is not diagnosed (a vehicle never airborne): its name,
+    its length where ``log`` (a :class:`~pinnvs.logs.FlightLog`) is given, the headline and
+    the reasons; same style, nothing external."""
+    from .. import __version__
+    line = ""
+    if log is not None and len(log) > 1:
+        t = log.t
+        line = (f"{len(log)} rows, {t[-1] - t[0]:.1f} s at "
+                f"{1.0 / float(np.median(np.diff(t))):.0f} Hz.")
+    why = "".join(f"<li>{_esc(r)}</li>" for r in reasons)
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>Diagnosis: {_esc(log_name)}</title>
+<style>{_CSS}</style></head>
+<body><main>
+<h1>Diagnosis of {_esc(log_name)}</h1>
+<p class="meta">{_esc(line)}</p>
+<div class="verdict v-part"><b>Verdict: {_esc(headline)}</b>{f"<ul>{why}</ul>" if why else ""}
+<p>Nothing was diagnosed: no effects, errors or figures.</p></div>
+<footer>pinnvs {_esc(__version__)} · <code>python -m pinnvs diagnose</code> · this page is
+self-contained and needs no network.</footer>
+</main></body></html>
+"""
+
+
+def write_notice(out_dir, log_name: str, headline: str, reasons=(), log=None) -> Path:
+    """Write :func:`render_notice`'s page to ``out_dir/index.html`` (atomically); its path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "index.html"
+    _write_atomic(path, render_notice(log_name, headline, reasons, log))
+    return path
 
 
 def _write_atomic(path: Path, text: str) -> None:
