@@ -67,7 +67,7 @@ td.par{white-space:nowrap;font-variant-numeric:tabular-nums}
 .ns{background:#eceef1;color:#4a5263}.ct{background:#e6eefb;color:#244f8f}
 .na{background:#f3e3e3;color:#7d2b2b}
 .note{color:#4a5263;font-size:.92em}
-figure{margin:1.2em 0;padding:0}figure img{width:100%;max-width:1000px;height:auto;
+figure{margin:1.2em 0;padding:0}figure img{max-width:100%;height:auto;
  display:block;border:1px solid #e3e6eb}
 figcaption{font-size:.9em;color:#333a48;margin-top:.35em}
 footer{margin-top:2em;font-size:.82em;color:#5a6273}
