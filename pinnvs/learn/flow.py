@@ -37,8 +37,8 @@ import numpy as np
 
 from ..augmented import advs_derivative
 from ..symbolic import backend_of
-from .learned import (LearnedModel, check_physics_set, check_transition_set, data_hash,
-                      one_step_loss, rate_scale_of)
+from .learned import LearnedModel, check_physics_set, check_transition_set, data_hash
+from .scoring import heldout_metric
 from .replay import TorchReplay
 from .mlp import Affine, init_layers, layers_to_numpy, layers_to_torch, mlp_forward, \
     mlp_forward_tangent, mlp_jacobian
@@ -81,6 +81,8 @@ class PINNConfig(_ConfigIO):
         threads: torch CPU threads during training.
         final_scale: the last layer's initial weights are scaled by it (a small start).
         rate_floor: floor of the per-component rate scale [state/s].
+        patience, min_delta: stop once the held-out loss (when ``fit`` watches one) has not
+            improved by ``min_delta`` (relative) for ``patience`` chunks (None: never).
     """
 
     hidden: tuple = (64, 64)
@@ -98,6 +100,8 @@ class PINNConfig(_ConfigIO):
     threads: int = 1
     final_scale: float = 0.1
     rate_floor: float = 1e-3
+    patience: int | None = None
+    min_delta: float = 0.01
 
     def __post_init__(self):
         if self.residual not in RESIDUALS:
@@ -229,8 +233,10 @@ class _FlowNet(LearnedModel):
         Args:
             data: D, or None (a physics-only PINN).
             physics: P (ignored, with ``use_physics=False``), or None (N_p = 0).
-            heldout: a transition set to watch (:func:`~pinnvs.learn.learned.one_step_loss` in
-                the rate scale of ``heldout``) and to stop on with ``target_heldout``.
+            heldout: a transition set to watch (its :func:`~pinnvs.learn.scoring.one_step_loss`
+                in its own rate scale), or a function ``model -> float`` (e.g.
+                :func:`~pinnvs.learn.scoring.heldout_metric` with ``"open_loop"``); training
+                stops on it with ``target_heldout`` or the config's ``patience``.
         """
         import torch
 
@@ -259,13 +265,13 @@ class _FlowNet(LearnedModel):
             loss_fn = self._loss_fn(layers, physics, data, dtype)
             heldout_fn = None
             if heldout is not None:
-                scale = rate_scale_of(heldout)
+                metric = heldout if callable(heldout) else heldout_metric(heldout)
 
                 def heldout_fn():
                     self.layers = layers_to_numpy(layers)
                     self._torch_layers = {}
                     self.fitted = True
-                    return one_step_loss(self, heldout, scale)
+                    return metric(self)
 
             from .train import lbfgs_fit
 
@@ -273,7 +279,8 @@ class _FlowNet(LearnedModel):
                 params, loss_fn, max_iter=cfg.max_iter, chunk=cfg.chunk,
                 history_size=cfg.history_size, tolerance_grad=cfg.tolerance_grad,
                 tolerance_change=cfg.tolerance_change, heldout_fn=heldout_fn,
-                target_heldout=target_heldout, progress=progress, desc=self.name)
+                target_heldout=target_heldout, patience=cfg.patience,
+                min_delta=cfg.min_delta, progress=progress, desc=self.name)
         finally:
             torch.set_num_threads(threads)
         self.layers = layers_to_numpy(layers)

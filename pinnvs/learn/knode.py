@@ -20,7 +20,8 @@ from ..augmented import StateLayout
 from ..symbolic import backend_of, rk4
 from .base import NominalADVSModel
 from .flow import _ConfigIO, _torch_dtype, vector_field_replay
-from .learned import LearnedModel, check_transition_set, data_hash, one_step_loss, rate_scale_of
+from .learned import LearnedModel, check_transition_set, data_hash
+from .scoring import heldout_metric
 from .mlp import Affine, init_layers, layers_to_numpy, layers_to_torch, mlp_forward
 
 __all__ = ["KNODEConfig", "KNODE"]
@@ -49,6 +50,8 @@ class KNODEConfig(_ConfigIO):
     threads: int = 1
     final_scale: float = 0.1
     rate_floor: float = 1e-3
+    patience: int | None = None
+    min_delta: float = 0.01
 
     def __post_init__(self):
         if self.rk4_steps_per_s <= 0:
@@ -139,13 +142,13 @@ class KNODE(LearnedModel):
 
             heldout_fn = None
             if heldout is not None:
-                scale = rate_scale_of(heldout)
+                metric = heldout if callable(heldout) else heldout_metric(heldout)
 
                 def heldout_fn():
                     self.layers = layers_to_numpy(layers)
                     self._torch_layers = {}
                     self.fitted = True
-                    return one_step_loss(self, heldout, scale)
+                    return metric(self)
 
             from .train import lbfgs_fit
 
@@ -153,7 +156,8 @@ class KNODE(LearnedModel):
                 params, loss_fn, max_iter=cfg.max_iter, chunk=cfg.chunk,
                 history_size=cfg.history_size, tolerance_grad=cfg.tolerance_grad,
                 tolerance_change=cfg.tolerance_change, heldout_fn=heldout_fn,
-                target_heldout=target_heldout, progress=progress, desc=self.name)
+                target_heldout=target_heldout, patience=cfg.patience,
+                min_delta=cfg.min_delta, progress=progress, desc=self.name)
         finally:
             torch.set_num_threads(threads)
         self.layers = layers_to_numpy(layers)

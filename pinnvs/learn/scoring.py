@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["rate_scale_of", "one_step_loss", "open_loop_errors", "predict_transitions"]
+__all__ = ["rate_scale_of", "one_step_loss", "open_loop_errors", "predict_transitions",
+           "heldout_metric"]
 
 
 def predict_transitions(model, D) -> np.ndarray:
@@ -91,3 +92,18 @@ def open_loop_errors(model, D, horizons_s=(0.1, 0.2, 0.5, 1.0),
         out["height_rms_m"].append(float(np.sqrt(np.mean(e[:, lay.h] ** 2))))
         out["euler_rms_rad"].append(float(np.sqrt(np.mean(e[:, lay.euler] ** 2))))
     return out
+
+
+def heldout_metric(H, kind: str = "one_step", horizon_s: float = 0.2):
+    """A held-out loss ``model -> float`` on the transition set ``H``.
+
+    ``"one_step"``: :func:`one_step_loss` in ``H``'s own rate scale (dimensionless);
+    ``"open_loop"``: the open-loop pixel RMS error at ``horizon_s`` (:func:`open_loop_errors`)
+    [px], which noisy one-step targets do not dominate.
+    """
+    if kind == "one_step":
+        scale = rate_scale_of(H)
+        return lambda model: one_step_loss(model, H, scale)
+    if kind == "open_loop":
+        return lambda model: open_loop_errors(model, H, (horizon_s,))["pixel_rms_px"][0]
+    raise ValueError(f"kind must be 'one_step' or 'open_loop', got {kind!r}")

@@ -9,13 +9,17 @@ the history recorded and the stopping rules checked:
 * ``max_iter`` iterations done;
 * the held-out loss at or below ``target_heldout`` (the benchmark's "time to a fixed held-out
   loss");
-* L-BFGS stopped making progress (its own ``tolerance_grad`` / ``tolerance_change``).
+* L-BFGS stopped making progress (its own ``tolerance_grad`` / ``tolerance_change``);
+* with ``patience``: the held-out loss has not fallen below ``(1 - min_delta)`` times its best
+  for ``patience`` chunks in a row ("converged": the rule of the training-time tables).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 import time
 from typing import Callable
+
+import numpy as np
 
 __all__ = ["TrainHistory", "lbfgs_fit"]
 
@@ -51,7 +55,8 @@ class TrainHistory:
 def lbfgs_fit(params: list, loss_fn: Callable[[], tuple], *, max_iter: int, chunk: int = 25,
               history_size: int = 50, tolerance_grad: float = 1e-10,
               tolerance_change: float = 1e-14, heldout_fn: Callable[[], float] | None = None,
-              target_heldout: float | None = None, progress: bool = True,
+              target_heldout: float | None = None, patience: int | None = None,
+              min_delta: float = 0.01, progress: bool = True,
               desc: str = "L-BFGS") -> TrainHistory:
     """Minimise ``loss_fn()`` over ``params`` by full-batch L-BFGS (strong Wolfe).
 
@@ -62,6 +67,8 @@ def lbfgs_fit(params: list, loss_fn: Callable[[], tuple], *, max_iter: int, chun
         chunk: iterations between held-out checks and progress updates.
         heldout_fn: ``() -> float``, the held-out loss (no gradient), or None.
         target_heldout: stop once the held-out loss is at or below it.
+        patience, min_delta: stop after ``patience`` chunks without a relative improvement of
+            ``min_delta`` of the best held-out loss (needs ``heldout_fn``).
     """
     import torch
     from tqdm.auto import tqdm
@@ -83,6 +90,7 @@ def lbfgs_fit(params: list, loss_fn: Callable[[], tuple], *, max_iter: int, chun
 
     t0 = time.perf_counter()
     done = 0
+    best, stale = float("inf"), 0
     bar = tqdm(total=max_iter, desc=desc, disable=not progress, leave=False)
     try:
         while True:
@@ -107,6 +115,14 @@ def lbfgs_fit(params: list, loss_fn: Callable[[], tuple], *, max_iter: int, chun
             if target_heldout is not None and ho <= target_heldout:
                 hist.stopped = "target held-out loss reached"
                 break
+            if patience is not None and np.isfinite(ho):
+                if ho < (1.0 - min_delta) * best:
+                    best, stale = ho, 0
+                else:
+                    best, stale = min(best, ho), stale + 1
+                if stale >= patience:
+                    hist.stopped = f"held-out loss flat for {patience} chunks"
+                    break
             if done >= max_iter:
                 hist.stopped = "max_iter"
                 break
