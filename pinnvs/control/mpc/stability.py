@@ -48,7 +48,7 @@ from .problem import MPCProblem, Plan, desired_state
 __all__ = ["CASES", "stability_problem", "static_target", "initial_state", "stage_terms",
            "weighted_cost", "candidate_cost", "monotone_decrease", "ClosedLoop", "closed_loop",
            "case_table", "alpha_by_horizon", "kappa_bounds", "RegionSample", "sample_region",
-           "circle_agv_disturbance", "min_weight_decrease", "CONVERGED_Q", "W_FLOOR"]
+           "circle_agv_disturbance", "min_weight_decrease", "fixed_horizon_loops", "CONVERGED_Q", "W_FLOOR"]
 
 #: the three cases of the proof, by the horizon change from step k to k+1
 CASES = ("decreasing", "unchanged", "increasing")
@@ -386,49 +386,53 @@ def alpha_by_horizon(loops) -> dict[int, dict]:
             for N, d in sorted(acc.items())}
 
 
-def kappa_bounds(fixed_loops: dict[int, list], quantile: float = 0.1, m: int = 3,
-                 n_min: int | None = None) -> dict:
-    """Choose ``(kappa_min, kappa_max)`` from fixed-horizon closed loops (the paper's
-    "determined heuristically by simulation", made a procedure).
+def kappa_bounds(fixed_loops: dict[int, list], quantile: float = 0.1) -> dict:
+    """Choose ``(kappa_min, kappa_max)`` from fixed-horizon closed loops: the paper's
+    "determined heuristically by simulating the model alongside the NMPC", as a procedure.
 
     Args:
-        fixed_loops: ``{N: [ClosedLoop, ...]}`` run at fixed horizons ``N``.
-        quantile: the lower quantile of the contraction factors of the safe horizons that
-            becomes ``kappa_min``.
-        m: Eq. 20's exponent; n_min: ``T_min`` (default the shortest safe horizon).
+        fixed_loops: ``{N: [ClosedLoop, ...]}`` run at fixed horizons ``N`` from the same
+            initial conditions.
+        quantile: the tails of the contraction factors cut off on each side.
 
     Returns:
-        ``{"N_safe", "kappa_min", "kappa_max", "per_N"}``: ``N_safe`` the shortest horizon at
-        which every loop converged with ``W`` decreasing at every judged step; ``kappa_min``
-        the ``quantile`` of ``kappa_f`` over the judged steps of the loops at ``N >= N_safe``
-        (slower contraction than a safe horizon shows: lengthen); ``kappa_max`` the
-        ``1 - quantile`` quantile of the same set, raised to at least
-        ``delta_{T_min + 1}`` (:func:`min_weight_decrease`: a shortening is then backed by a
-        contraction the weights alone guarantee); ``per_N`` the per-horizon facts.
+        ``{"N_safe", "kappa_min", "kappa_max", "per_N"}``. ``N_safe`` is the shortest horizon
+        from which on (every longer horizon of the grid included) every loop converged with
+        ``W`` falling at every judged step. ``kappa_min`` and ``kappa_max`` are the
+        ``quantile`` and ``1 - quantile`` quantiles of ``kappa_f`` over the judged steps of the
+        loops at ``N >= N_safe``: a contraction slower than the safe horizons show asks for a
+        longer horizon, a faster one has horizon to spare. ``per_N[N]`` holds ``loops``,
+        ``converged``, ``monotone`` and the ``kappa_f`` quantiles at that horizon.
     """
+    if not 0 < quantile < 0.5:
+        raise ValueError(f"quantile must be in (0, 0.5), got {quantile}")
+
+    def kappas(loops):
+        ks = [L.kappa[1:][L.judged] for L in loops]
+        ks = np.concatenate(ks) if ks else np.array([])
+        return ks[np.isfinite(ks)]
+
     per_N, safe = {}, []
     for N in sorted(fixed_loops):
         loops = fixed_loops[N]
         conv = sum(L.converged for L in loops)
         mono = all(np.all(L.dW[L.judged] < 0) for L in loops)
-        ks = np.concatenate([L.kappa[1:][L.judged] for L in loops]) if loops else np.array([])
-        ks = ks[np.isfinite(ks)]
+        ks = kappas(loops)
         per_N[N] = {"loops": len(loops), "converged": conv, "monotone": mono,
-                    "kappa_q_lo": float(np.quantile(ks, quantile)) if ks.size else math.nan,
+                    "kappa_lo": float(np.quantile(ks, quantile)) if ks.size else math.nan,
                     "kappa_median": float(np.median(ks)) if ks.size else math.nan,
-                    "kappa_q_hi": float(np.quantile(ks, 1 - quantile)) if ks.size else math.nan}
-        if conv == len(loops) and mono:
+                    "kappa_hi": float(np.quantile(ks, 1 - quantile)) if ks.size else math.nan}
+        if loops and conv == len(loops) and mono:
             safe.append(N)
-    if not safe:
-        raise ValueError("no fixed horizon gave converging, monotone loops: extend the grid")
-    N_safe = min(N for N in safe if all(M in safe for M in per_N if M >= N))
-    ks = np.concatenate([L.kappa[1:][L.judged] for N in per_N if N >= N_safe
-                         for L in fixed_loops[N]])
-    ks = ks[np.isfinite(ks)]
-    kmin = float(np.quantile(ks, quantile))
-    n_lo = N_safe if n_min is None else n_min
-    kmax = max(float(np.quantile(ks, 1 - quantile)), min_weight_decrease(n_lo + 1, m))
-    return {"N_safe": N_safe, "kappa_min": kmin, "kappa_max": kmax, "per_N": per_N}
+    grid = sorted(per_N)
+    ok = [N for N in safe if all(M in safe for M in grid if M >= N)]
+    if not ok:
+        raise ValueError(f"no horizon of the grid {grid} gave converging loops with a "
+                         "falling value at every longer horizon: extend the grid or the loops")
+    N_safe = min(ok)
+    ks = kappas([L for N in grid if N >= N_safe for L in fixed_loops[N]])
+    return {"N_safe": N_safe, "kappa_min": float(np.quantile(ks, quantile)),
+            "kappa_max": float(np.quantile(ks, 1 - quantile)), "per_N": per_N}
 
 
 @dataclass
@@ -436,9 +440,9 @@ class RegionSample:
     """Sampled initial conditions and whether the loop converged.
 
     Arrays ``(S,)``: offset_px ``(S, 2)`` [px], h_m [m], v_mps ``(S, 3)`` [m/s],
-    converged (bool), monotone (``W`` fell at every judged step), final_error
-    (``|x_K - eta_d|_Q^2``), max_slack (largest slack of the applied plans... of the first
-    plan) and N_range ``(S, 2)`` (horizons used).
+    converged (bool, :attr:`ClosedLoop.converged`), monotone (``W`` fell at every judged
+    step), final_error (``|x_K - eta_d|_Q^2``) and N_range ``(S, 2)`` (shortest and longest
+    horizon used); loops: the :class:`ClosedLoop` records when kept.
     """
 
     offset_px: np.ndarray
@@ -455,12 +459,13 @@ def sample_region(problem: MPCProblem, solver: IpoptSolver, n: int, horizon_fact
                   steps: int, seed: int = 0, offset_max_px=(140.0, 100.0),
                   h_range_m=(2.0, 8.0), v_max_mps: float = 1.5, vz_max_mps: float = 0.5,
                   h_des_m: float = EXPERIMENT.altitude_m, keep_loops: bool = False,
-                  progress: bool = False) -> RegionSample:
+                  bounds: bool = False, progress: bool = False) -> RegionSample:
     """Closed loops from ``n`` seeded random initial conditions (uniform): marker offset in the
     image ``|du| <= offset_max_px[0]``, ``|dv| <= offset_max_px[1]`` [px], height in
     ``h_range_m`` [m], horizontal speed up to ``v_max_mps`` in a random direction and a climb
     rate up to ``vz_max_mps`` [m/s]. ``horizon_factory()`` gives the horizon of each loop
-    (an :class:`AdaptiveHorizon` or an int)."""
+    (an :class:`AdaptiveHorizon` or an int); ``bounds`` as in :func:`closed_loop`; the same
+    ``seed`` draws the same initial conditions."""
     from tqdm import tqdm
 
     rng = np.random.default_rng(seed)
@@ -475,13 +480,24 @@ def sample_region(problem: MPCProblem, solver: IpoptSolver, n: int, horizon_fact
     for i in tqdm(range(n), disable=not progress, desc="region"):
         eta0 = initial_state(lay, off[i], hs[i], vs[i], h_des_m=h_des_m)
         eta_d = static_target(problem, eta0, h_des_m)
-        L = closed_loop(problem, solver, eta0, eta_d, horizon_factory(), steps, bounds=False)
+        L = closed_loop(problem, solver, eta0, eta_d, horizon_factory(), steps, bounds=bounds)
         conv[i], err[i] = L.converged, L.error_norm()[-1]
         mono[i] = bool(np.all(L.dW[L.judged] < 0))
         Nr[i] = L.N.min(), L.N.max()
         if keep_loops:
             loops.append(L)
     return RegionSample(off, hs, vs, conv, mono, err, Nr, loops)
+
+
+def fixed_horizon_loops(problem: MPCProblem, solver: IpoptSolver, horizons, n: int,
+                        steps: int, seed: int = 0, progress: bool = False, **kw) -> dict:
+    """``{N: [ClosedLoop] * n}``: loops at each fixed horizon ``N`` [steps] from the same ``n``
+    seeded initial conditions (:func:`sample_region`'s draws; ``kw`` go to it)."""
+    from tqdm import tqdm
+
+    return {int(N): sample_region(problem, solver, n, lambda N=N: int(N), steps, seed=seed,
+                                  keep_loops=True, **kw).loops
+            for N in tqdm(list(horizons), disable=not progress, desc="fixed horizons")}
 
 
 def circle_agv_disturbance(T_s: float, radius_m: float = EXPERIMENT.lemniscate_radius_m,
