@@ -24,7 +24,8 @@ from .runner import availability, lookup
 from .spec import ExperimentSpec
 from .store import ResultStore
 
-__all__ = ["Cell", "cell_stats", "verdict", "collect", "item_table", "short_reason", "NAMES"]
+__all__ = ["Cell", "cell_stats", "verdict", "collect", "item_table", "short_reason",
+           "summarise_verdicts", "NAMES"]
 
 #: how the book names the methods
 NAMES = {"pinn": "PINN-NMPC", "knode": "KNODE-MPC", "gp": "GP-MPC",
@@ -171,3 +172,14 @@ def item_table(item: str, store: ResultStore, quick: bool, tol_points: float = 1
 
 def _eps(e: float) -> str:
     return "1" if e == 1.0 else f"1/{round(1 / e)}"
+
+
+def summarise_verdicts(df: pd.DataFrame) -> str:
+    """One line for a claim: ``not checkable yet`` or the count of each cell verdict."""
+    if "verdict" not in df or df.empty:
+        return "not checkable yet"
+    counts = df["verdict"].value_counts()
+    if set(counts.index) == {"not checkable yet"}:
+        return "not checkable yet"
+    n = int(counts.sum())
+    return ", ".join(f"{v} {int(k)}/{n}" for v, k in counts.items())

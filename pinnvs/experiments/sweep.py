@@ -132,17 +132,23 @@ def run_sweep(specs: Iterable[ExperimentSpec], store: ResultStore | None = None,
     if not todo:
         rep.wall_s = time.perf_counter() - t0
         return rep
+    import logging
+
     from distributed import Client, LocalCluster, as_completed
 
-    cluster = None
-    if scheduler is None:
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
-        client = Client(cluster)
-    else:
-        client = Client(scheduler)
-    bar = None
+    # the local cluster's start-up and shut-down chatter (the nanny's "still alive after 4 s,
+    # killing" when a worker is slow to exit) is not a result: errors only, while it runs
+    log = logging.getLogger("distributed")
+    level = log.level
+    log.setLevel(logging.ERROR)
+    cluster = client = bar = None
     try:
+        if scheduler is None:
+            cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+            client = Client(cluster)
+        else:
+            client = Client(scheduler)
         root = str(store.root.resolve())
         futures = {client.submit(_compute_and_store, s, root, store.code, pure=False,
                                  key=f"pinnvs-{s.key(store.code)[:16]}-{i}"): s
@@ -168,8 +174,10 @@ def run_sweep(specs: Iterable[ExperimentSpec], store: ResultStore | None = None,
     finally:
         if bar is not None:
             bar.close()
-        client.close()
+        if client is not None:
+            client.close()
         if cluster is not None:
             cluster.close()
+        log.setLevel(level)
     rep.wall_s = time.perf_counter() - t0
     return rep
