@@ -40,7 +40,8 @@ __all__ = ["render_html", "write_report", "report_figures", "verdict_text", "ren
 DPI = 100
 
 _STATUS_CLASS = {"significant": "sig", "ambiguous": "amb", "not significant": "ns",
-                 "cannot tell": "ct", "unavailable": "na", "out of bounds": "na"}
+                 "cannot tell": "ct", "unavailable": "na", "out of bounds": "na",
+                 "cancels": "na"}
 
 _CSS = """
 body{font-family:-apple-system,"Segoe UI",Helvetica,Arial,sans-serif;margin:0;
@@ -232,10 +233,26 @@ def _effects_table(d) -> str:
     return "\n".join(rows)
 
 
+def _verdict_channels(d) -> dict:
+    """The verdict's judgement per error channel (``Verdict.channels``), where there is one."""
+    ch = getattr(getattr(d, "verdict", None), "channels", None)
+    return ch if isinstance(ch, dict) else {}
+
+
+def _judged(entry: dict) -> str:
+    if not isinstance(entry, dict) or "explained" not in entry:
+        return "–"
+    ratio = entry.get("ratio", np.nan)
+    word = "explained" if entry["explained"] else "unexplained"
+    return f"{word} ({ratio:.2g}× its floor)" if np.isfinite(ratio) else word
+
+
 def _errors_table(d) -> str:
+    judged = _verdict_channels(d)
     rows = ["<table><thead><tr><th>channel</th><th>unit</th><th>before</th><th>after</th>"
             "<th>noise floor</th><th>beyond noise, before</th><th>beyond noise, after</th>"
-            "<th>fall beyond noise</th></tr></thead><tbody>"]
+            "<th>fall beyond noise</th>" + ("<th>verdict</th>" if judged else "")
+            + "</tr></thead><tbody>"]
     for k, (ch, label) in plots.ERROR_CHANNELS.items():
         if k not in d.error_before or not np.isfinite(d.error_before[k]):
             continue
@@ -249,7 +266,9 @@ def _errors_table(d) -> str:
                     f"<td class='num'>{_fmt(d.error_after.get(k, np.nan))}</td>"
                     f"<td class='num'>{_fmt(d.heldout_floor.get(k, np.nan))}</td>"
                     f"<td class='num'>{_fmt(bb)}</td><td class='num'>{_fmt(ba)}</td>"
-                    f"<td class='num'>{fall}</td></tr>")
+                    f"<td class='num'>{fall}</td>"
+                    + (f"<td>{_esc(_judged(judged.get(k)))}</td>" if judged else "")
+                    + "</tr>")
     rows.append("</tbody></table>")
     return "\n".join(rows)
 
