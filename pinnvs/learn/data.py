@@ -18,9 +18,10 @@ eta[j+s])`` cut from simulated flights flown with the image PID (:mod:`pinnvs.co
 landing and tracking tasks (Section V-A) over circles, cardioids and lemniscates of a few radii
 and speeds. Half the flights are "Gazebo" flights (the ``gazebo`` effects preset, a perfect
 estimator) and half "real experiments" (the ``real`` preset, EKF-like estimator errors, and a
-camera whose true focal length is ``U[1 - e, 1 + e]`` times the nominal one, ``e = 0.7`` by
-default: the paper's "up to 70 %" miscalibration, set as the ``camera_focal`` effect in place
-of the preset's own 5 %). Both are simulations of ours; nothing here was flown. The learner
+camera whose true focal length is ``s`` times the nominal one, ``s = (1 + e)^U[-1, 1]``
+log-uniform in ``[1 / 1.7038, 1.7038]`` by default: the paper's 70.38 % miscalibration either
+way, set as the ``camera_focal`` effect in place of the preset's own 5 %; with ``s`` below
+about 0.7 the image PID limit-cycles, with ``s`` above 1.4 it loses the narrower view often). Both are simulations of ours; nothing here was flown. The learner
 never reads the simulator's truth: ``eta`` is :func:`pinnvs.measured.advs_states_from_log` of
 the logged (measured) columns, and a pair is kept only when both ends (and every sample between)
 are valid. ``T`` is the log interval (``s / log_hz``). Held-out flights (the paper's lemniscate
@@ -451,7 +452,11 @@ class TransitionConfig:
             only once centred and moving with the AGV within 0.1 m/s: on an AGV at 0.75-1 m/s
             it did not get down in 20 s, at 0-0.5 m/s it lands in 10-12 s).
         start_offset_max_m: start offset from the AGV, uniform in a disk [m].
-        focal_error_max: ``e``: a real flight's camera has ``f_true = U[1 - e, 1 + e] f``.
+        focal_error_max: ``e``: a real flight's camera has ``f_true = s f`` with
+            ``s = (1 + e)^U[-1, 1]`` (log-uniform; 0.7038: Section VI-D's 70.38 %). Not
+            ``U[1 - e, 1 + e]``: at ``e = 0.7`` that reaches ``s = 0.3``, where the image PID
+            (its depth from the marker's apparent size, rotated by the tilt) limit-cycles at
+            3 rad/s RMS body rates; it already does at ``s = 0.5-0.6`` (1-2.5 rad/s).
         real_estimator, gazebo_estimator: ``"perfect"``, ``"typical"`` or ``"ekf_like"``
             (:class:`pinnvs.sim.plant.EstimatorNoise`).
         camera: ``"projected"`` or ``"rendered"``.
@@ -477,7 +482,7 @@ class TransitionConfig:
     altitudes_m: tuple[float, ...] = (3.0, 4.0, 5.0)
     land_speeds_mps: tuple[float, ...] = (0.0, 0.25, 0.5)
     start_offset_max_m: float = 0.5
-    focal_error_max: float = 0.7
+    focal_error_max: float = 0.7038
     real_estimator: str = "ekf_like"
     gazebo_estimator: str = "perfect"
     camera: str = "projected"
@@ -504,8 +509,8 @@ class TransitionConfig:
         if not 0 <= self.gazebo_fraction <= 1:
             raise ValueError(f"TransitionConfig.gazebo_fraction (N_rGazebo / N_r) must be in "
                              f"[0, 1], got {self.gazebo_fraction}")
-        if not 0 <= self.focal_error_max < 1:
-            raise ValueError(f"TransitionConfig.focal_error_max must be in [0, 1), got "
+        if not (0 <= self.focal_error_max and math.isfinite(self.focal_error_max)):
+            raise ValueError(f"TransitionConfig.focal_error_max must be finite and >= 0, got "
                              f"{self.focal_error_max}")
         bad = set(self.h_sources) - {"range", "coast", "marker"}
         if not self.h_sources or bad:
@@ -541,7 +546,7 @@ def flight_plan(config: TransitionConfig) -> tuple[FlightSpec, ...]:
             held = j < config.n_held_out_per_source
             off = _disk(rng, 1, config.start_offset_max_m)[0]
             yaw0 = float(rng.uniform(-np.pi, np.pi))
-            focal = (float(rng.uniform(1 - config.focal_error_max, 1 + config.focal_error_max))
+            focal = (float((1.0 + config.focal_error_max) ** rng.uniform(-1.0, 1.0))
                      if source == "real" else None)
             if held and j == 0:       # the paper's task (Section VI-B)
                 task, traj, radius, speed, alt = "track", "lemniscate", 1.0, 0.5, 4.0
