@@ -83,3 +83,33 @@ def test_reproduce_lists_what_it_cannot_run(tmp_path, capsys):
         assert item in out
     assert main(["reproduce", "--only", "table9", "--store", str(tmp_path)]) == 2
     assert "unknown item(s) table9" in capsys.readouterr().err
+
+
+def test_cell_statistics_and_verdicts():
+    from scipy import stats
+
+    from pinnvs.experiments.results import Cell, cell_stats, verdict
+    c = cell_stats([40.0, 50.0, 60.0])
+    assert c.mean == 50.0
+    assert c.ci95 == pytest.approx(stats.t.ppf(0.975, 2) * 10.0 / math.sqrt(3))
+    assert verdict(55.0, c, tol_points=5.0)[0] == "reproduced"      # inside the CI (24.8)
+    assert verdict(90.0, c, tol_points=5.0)[0] == "differs"
+    assert verdict(50.0, Cell(missing="why"), 5.0) == ("not checkable yet", "why")
+    one = cell_stats([42.0])
+    assert math.isnan(one.ci95) and one.text() == "42.0 (n = 1)"
+    assert verdict(49.0, one, tol_points=10.0)[0] == "reproduced"
+    assert verdict(53.0, one, tol_points=10.0)[0] == "differs"
+
+
+def test_tables_show_nothing_of_ours_without_runs(tmp_path):
+    from pinnvs.experiments.results import item_table
+    from pinnvs.experiments.store import ResultStore
+    store = ResultStore(tmp_path)
+    for item in ("table2", "table4", "table5", "fig6", "fig7"):
+        df = item_table(item, store, quick=True)
+        here = df["here K [%]" if item == "fig7" else "here [%]"]
+        assert (here == "—").all() and (df["verdict"] == "not checkable yet").all()
+    t2 = item_table("table2", store, quick=False)
+    assert list(t2["paper [%]"]) == PRINTED["table2"]["pinn"] + PRINTED["table2"]["knode"]
+    t7 = item_table("table7", store, quick=True)
+    assert t7.iloc[0, 1] == "43 / —" and t7.shape == (5, 6)
