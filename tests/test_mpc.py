@@ -319,3 +319,19 @@ def test_closed_loop_keeps_the_marker_and_reduces_the_image_error():
     assert centre_err[-50:].mean() < 0.3 * centre_err[:5].mean()
     ticks = log.meta["controller_info"]["nmpc"]["ticks"]
     assert ticks["solver"] >= 0.95 * len(ctrl.history) and ticks["solver_failures"] == 0
+
+
+def test_reliability_over_random_states(rti):
+    """Seeded states over the envelope (marker anywhere in the image, 1-8 m, moving, tilted):
+    no solve fails, raises, or plans an input that is non-finite or outside U; a model that
+    returns NaN is reported as a failure, never as a plan."""
+    from pinnvs.control.mpc.flights import random_states, reliability_sweep
+
+    states = random_states(30, seed=5)
+    assert np.all(states[:, 0] >= 1.0) and np.all(states[:, 0] <= 8.0)
+    c = reliability_sweep(rti, states, steps=3)
+    assert c["n_solves"] == 90
+    assert c["failed"] == c["raised"] == c["nonfinite"] == c["outside_U"] == 0
+    bad = RTISolver(MPCProblem(_NaNModel(), N=4), derivatives="casadi")
+    cb = reliability_sweep(bad, states[:5], steps=2)
+    assert cb["failed"] == 5 and cb["raised"] == 0 and cb["nonfinite"] == 0

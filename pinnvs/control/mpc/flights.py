@@ -15,7 +15,8 @@ import numpy as np
 
 from ...sim.runner import fly
 
-__all__ = ["fly_tracking", "tracking_metrics", "closed_loop_cost", "saturated_share"]
+__all__ = ["fly_tracking", "tracking_metrics", "closed_loop_cost", "saturated_share",
+           "random_states", "reliability_sweep"]
 
 
 def saturated_share(ctrl) -> float:
@@ -67,3 +68,73 @@ def closed_loop_cost(ctrl, skip_s: float = 0.0) -> float:
     e = h["eta"][ok] - h["eta_d"][ok]
     du = h["u0"][ok] - p.u_hover
     return float(np.mean(e * e @ p.Q + du * du @ p.R))
+
+
+def random_states(n: int, seed: int = 0, camera=None, h_range_m=(1.0, 8.0),
+                  v_max_mps: float = 1.5, tilt_max_rad: float = 0.35,
+                  rate_max_radps: float = 1.0) -> np.ndarray:
+    """``n`` ADVS states ``(n, 24)`` drawn over the envelope, seeded: the marker (random yaw)
+    anywhere in the image with every corner inside, the camera 1-8 m above it, horizontal and
+    vertical velocities up to ``v_max_mps``, roll and pitch up to ``tilt_max_rad``, any yaw,
+    Euler rates up to ``rate_max_radps`` (the pixel rates follow from the motion)."""
+    from ...augmented import square_marker_corners, state_from_pose
+    from ...params import CAMERA
+
+    cam = camera or CAMERA
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        h = rng.uniform(*h_range_m)
+        reach = h * np.array([cam.width_px, cam.height_px]) / (2 * cam.f_px)
+        p = [rng.uniform(-reach[0], reach[0]), rng.uniform(-reach[1], reach[1]), h]
+        euler = [rng.uniform(-tilt_max_rad, tilt_max_rad),
+                 rng.uniform(-tilt_max_rad, tilt_max_rad), rng.uniform(-np.pi, np.pi)]
+        v = rng.uniform(-v_max_mps, v_max_mps, 3)
+        rates = rng.uniform(-rate_max_radps, rate_max_radps, 3)
+        pts = square_marker_corners(cam.marker_size_m, yaw_rad=rng.uniform(-np.pi, np.pi))
+        try:
+            eta = state_from_pose(p, v, euler, rates, pts, f_px=cam.f_px)
+        except ValueError:                   # a corner behind the camera
+            continue
+        r = eta[2:10].reshape(4, 2)
+        if np.all(np.abs(r[:, 0]) < cam.width_px / 2) and np.all(np.abs(r[:, 1]) < cam.height_px / 2):
+            out.append(eta)
+    return np.array(out)
+
+
+def reliability_sweep(solver, states: np.ndarray, h_des_m: float = 3.64, steps: int = 3,
+                      progress: bool = False) -> dict:
+    """Run ``steps`` receding-horizon solves from each state (the plan's predicted next state
+    fed back, warm-started from the shifted plan) and count what must never happen.
+
+    Returns ``n_states``, ``n_solves``, ``failed`` (``success`` False), ``raised``
+    (exceptions), ``nonfinite`` (a non-finite input in a plan reported successful) and
+    ``outside_U`` (an input outside the box in a plan reported successful).
+    """
+    from tqdm.auto import tqdm
+
+    from .problem import desired_state
+
+    p = solver.problem
+    c = {"n_states": int(len(states)), "n_solves": 0, "failed": 0, "raised": 0,
+         "nonfinite": 0, "outside_U": 0}
+    for eta in tqdm(states, disable=not progress, desc="reliability"):
+        eta_d = desired_state(eta, p.layout, h_des_m)
+        warm = None
+        for _ in range(steps):
+            c["n_solves"] += 1
+            try:
+                plan = solver.solve(eta, eta_d, N=p.N,
+                                    warm=None if warm is None else warm.shifted())
+            except Exception:   # noqa: BLE001 - counted: the controller catches these too
+                c["raised"] += 1
+                break
+            if not plan.success:
+                c["failed"] += 1
+                break
+            if not np.all(np.isfinite(plan.U)):
+                c["nonfinite"] += 1
+            if np.any(plan.U < p.u_lo - 1e-9) or np.any(plan.U > p.u_hi + 1e-9):
+                c["outside_U"] += 1
+            warm, eta = plan, plan.X[1]
+    return c

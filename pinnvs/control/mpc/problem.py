@@ -293,9 +293,16 @@ class MPCProblem:
         return float(v.max()) if v.size else 0.0
 
     def rollout(self, eta0: np.ndarray, U: np.ndarray) -> np.ndarray:
-        """``X (N+1, nx)`` of the model under ``U`` from ``eta0`` (NumPy)."""
-        return self.model.rollout(np.asarray(eta0, dtype=float), np.asarray(U, dtype=float),
-                                  self.T_s)
+        """``X (N+1, nx)`` of the model under ``U`` from ``eta0``, through the model's cached
+        CasADi function (the same graph as ``model.rollout``, about 50x faster for one
+        state than the NumPy path)."""
+        U = np.asarray(U, dtype=float)
+        X = np.empty((U.shape[0] + 1, self.nx))
+        X[0] = np.asarray(eta0, dtype=float).ravel()
+        F = self.F
+        for i in range(U.shape[0]):
+            X[i + 1] = np.asarray(F(X[i], U[i])).ravel()
+        return X
 
     def clip_input(self, u: np.ndarray) -> np.ndarray:
         """``u`` projected on the box ``U``."""
