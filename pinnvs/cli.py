@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("pinnvs.sim.cli", "fly the MuJoCo simulator and write a flight log"),
     "diagnose": ("pinnvs.diagnose.cli", "compare a model with a flight log and name what is missing"),
     "autopilot": ("pinnvs.px4.autopilot", "a PX4-like autopilot on MAVLink/UDP 127.0.0.1 flying the simulator"),
+    "logs": ("pinnvs.px4.ulog", "flight logs: convert a PX4 .ulg (or .csv/.parquet) to our schema"),
     "reproduce": ("pinnvs.experiments.cli", "run the paper's experiment grids (Section VI) on Dask into the result store"),
 }
 

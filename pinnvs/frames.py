@@ -125,6 +125,21 @@ def quat_to_euler(q: np.ndarray) -> np.ndarray:
     return rotmat_to_euler(quat_to_rotmat(q))
 
 
+def rotation_xyz(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
+    """``Rx(roll) Ry(pitch) Rz(yaw)`` about a frame's own x, y, z axes (a camera mount's
+    small rotation, :class:`pinnvs.effects.catalog.CameraTilt`), (3, 3)."""
+    cr, sr = np.cos(roll_rad), np.sin(roll_rad)
+    cp, sp = np.cos(pitch_rad), np.sin(pitch_rad)
+    cy, sy = np.cos(yaw_rad), np.sin(yaw_rad)
+    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return Rx @ Ry @ Rz
+
+
+__all__.append("rotation_xyz")
+
+
 # --- ENU/FLU <-> NED/FRD (PX4) ------------------------------------------------------------
 #: Maps ENU world vectors to NED: (e, n, u) -> (n, e, -u). It is its own inverse.
 ENU_TO_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])

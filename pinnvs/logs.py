@@ -23,8 +23,12 @@ tx ty tz tvx tvy  m, m/s   optional: target (ground vehicle) position and veloci
 ================  =======  =====================================================
 
 Sidecar keys: ``mass`` [kg], ``inertia`` [Jx, Jy, Jz] [kg m^2], ``g`` [m/s^2], ``dt`` [s],
-and, when image columns are present, ``f`` [px], ``width``, ``height`` [px]. Other keys
-are kept (``source``, ``seed``, ``controller`` ...).
+and, when image columns are present, ``f`` [px], ``width``, ``height`` [px]. Optional keys the
+diagnosis reads are validated too (:data:`OPTIONAL_META`: ``arm_length``, ``max_rotor_thrust``,
+``R_body_cam`` ...), and ``airborne`` (``false``: a log on the ground, e.g. a PX4 log before
+take-off, whose thrust need not be positive and on which nothing is diagnosed). Other keys
+are kept (``source``, ``seed``, ``controller`` ...). A PX4 ``.ulg`` file is read by
+:func:`pinnvs.px4.ulog.ulog_to_log` (no sidecar needed).
 
 :func:`load_log` validates and fails with :class:`LogError`, whose message names the
 column, the row and the unit of what is wrong.
@@ -45,7 +49,7 @@ __all__ = ["REQUIRED_COLUMNS", "IMAGE_COLUMNS", "TARGET_COLUMNS", "OPTIONAL_COLU
            "FlightLog", "LogError", "load_log", "save_log", "validate_frame", "validate_meta",
            "validate_units", "sidecar_path", "QUAT_NORM_TOL", "DT_TOL", "HOVER_RATIO_RANGE",
            "PLAUSIBLE_ABS", "META_RANGE", "OPTIONAL_META", "write_text_atomic",
-           "read_sidecar"]
+           "read_sidecar", "vehicle_sidecar", "params_from_sidecar"]
 
 REQUIRED_COLUMNS = ("t", "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz",
                     "wx", "wy", "wz", "thrust", "mx", "my", "mz")
@@ -403,6 +407,12 @@ def validate_units(df: pd.DataFrame, meta: dict[str, Any]) -> None:
                        f"'dt' [s] is {dt:g}: is 't' in seconds (not ms or us), and 'dt' right?")
     thrust = df["thrust"].to_numpy(dtype=float)
     flying = thrust > 0
+    if "airborne" in meta and not isinstance(meta["airborne"], bool):
+        raise LogError(f"sidecar key 'airborne' must be true or false, got {meta['airborne']!r:.40}")
+    if meta.get("airborne", True) is False:
+        # a log its sidecar marks as never airborne (a PX4 log on the ground): its thrust
+        # need not be positive, and nothing is diagnosed on it
+        return
     if flying.sum() < 2:
         raise LogError(f"column 'thrust' [N] is positive in {int(flying.sum())} of {len(thrust)} "
                        f"rows: a multirotor in flight pushes up (thrust > 0 along body +z); is "
@@ -546,6 +556,28 @@ def save_log(log: FlightLog, path: str | os.PathLike, *, overwrite: bool = True)
     os.replace(tmp, path)
     os.replace(tmp_meta, sidecar_path(path))
     return path
+
+
+def vehicle_sidecar(params) -> dict[str, Any]:
+    """The sidecar keys of a vehicle (:class:`pinnvs.params.MultirotorParams`): the one place
+    where the mapping between the two is written (:func:`params_from_sidecar` inverts it)."""
+    return {"mass": params.mass_kg, "inertia": list(params.inertia_kgm2), "g": params.g_mps2,
+            "arm_length": params.arm_length_m, "yaw_moment_coeff": params.yaw_moment_coeff_m,
+            "max_rotor_thrust": params.max_rotor_thrust_N}
+
+
+def params_from_sidecar(meta: dict[str, Any]):
+    """The nominal vehicle a sidecar describes, as :class:`pinnvs.params.MultirotorParams`
+    (Table I's values for the optional geometry keys a sidecar leaves out)."""
+    from .params import TABLE_I
+    J = [float(j) for j in meta.get("inertia", TABLE_I.inertia_kgm2)]
+    return TABLE_I.with_(
+        mass_kg=float(meta.get("mass", TABLE_I.mass_kg)),
+        g_mps2=float(meta.get("g", TABLE_I.g_mps2)),
+        Jx_kgm2=J[0], Jy_kgm2=J[1], Jz_kgm2=J[2],
+        arm_length_m=float(meta.get("arm_length", TABLE_I.arm_length_m)),
+        yaw_moment_coeff_m=float(meta.get("yaw_moment_coeff", TABLE_I.yaw_moment_coeff_m)),
+        max_rotor_thrust_N=float(meta.get("max_rotor_thrust", TABLE_I.max_rotor_thrust_N)))
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:

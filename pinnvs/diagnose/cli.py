@@ -26,6 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="effects to try (default: the catalog's diagnosis library)")
     p.add_argument("--smooth", type=float, default=0.4,
                    help="Savitzky-Golay window for derivatives [s] (default 0.4)")
+    from ..px4.ulog import add_vehicle_arguments
+    add_vehicle_arguments(p)      # --mass, --inertia: what a PX4 .ulg does not hold
 
 
 def _same_file(a: Path, b: Path) -> bool:
@@ -73,7 +75,19 @@ def run(args: argparse.Namespace) -> int:
         print(f"diagnose: {why}; nothing was analysed or written", file=sys.stderr)
         return 2
     try:
-        log = load_log(args.log, args.meta)
+        from ..px4.ulog import vehicle_meta
+        given = vehicle_meta(args)
+        if given and not str(args.log).lower().endswith(".ulg"):
+            raise LogError("--mass and --inertia are for a PX4 .ulg log; a .csv or .parquet "
+                           "log has them in its sidecar")
+        log = load_log(args.log, given if given and args.meta is None else args.meta)
+        if log.meta.get("airborne", True) is False:
+            return _not_airborne(args, log)
+        for what in log.meta.get("assumed", []):
+            print(f"note: the log does not give the vehicle's {what}: "
+                  + ("forces are per unit mass (pass --mass [kg])" if what == "mass" else
+                     "an inertia was assumed, the rotational magnitudes are not physical "
+                     "(pass --inertia JX JY JZ [kg m^2])"))
         d = diagnose(log, library=args.effects, smooth_s=args.smooth)
     except (LogError, KeyError, ValueError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
@@ -90,6 +104,21 @@ def run(args: argparse.Namespace) -> int:
     if args.report:
         from .report import write_report
         print(f"wrote {write_report(d, args.report, log_name=Path(args.log).name)}")
+    return 0
+
+
+def _not_airborne(args: argparse.Namespace, log) -> int:
+    """A log on the ground: say so, report no physics (and a JSON that says the same)."""
+    msg = (f"{args.log}: the vehicle is never airborne in this log (landed throughout, or no "
+           f"positive thrust): nothing to diagnose, no physics reported")
+    print(msg)
+    if args.json_out:
+        doc = {"effects": [], "verdict": {"verdict": "not airborne", "reasons": [msg],
+                                          "channels": {}}, "input": _provenance(args)}
+        write_text_atomic(args.json_out, json.dumps(doc, indent=2))
+    if args.report:
+        from .report import write_notice
+        print(f"wrote {write_notice(args.report, Path(args.log).name, 'not airborne', [msg], log)}")
     return 0
 
 

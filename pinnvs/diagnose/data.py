@@ -62,8 +62,7 @@ from ..effects.image_motion import (marker_centre_px, measured_feature_accel,
                                     target_yaw_rate, window_ok)
 from ..effects.signals import CHANNELS, Signals
 from ..frames import R_BODY_CAM_NOMINAL, quat_normalize, quat_to_rotmat
-from ..logs import FlightLog, LogError
-from ..params import TABLE_I
+from ..logs import FlightLog, LogError, params_from_sidecar
 
 #: resolution floors: below these a residual is not called a model failure, however exact
 #: the data (a simulator's log can be noise-free; no real model is right to 1e-6 m/s^2).
@@ -102,6 +101,9 @@ class LogData:
     floor: dict[str, np.ndarray]
     sigma_meas: dict[str, np.ndarray]
     noise_src: dict[str, np.ndarray] | None = None
+    #: the logged commands mixed into rotor thrusts: which intervals were not achievable
+    #: (:func:`pinnvs.diagnose.achievable.check_commands`)
+    commands: "Commands | None" = None
 
     def __len__(self) -> int:
         return len(self.sig)
@@ -423,6 +425,7 @@ def prepare(log: FlightLog, smooth_s: float = 0.4, model=None) -> LogData:
             vary by more than a factor 3 (resample such a log first).
     """
     meta = log.meta
+    vehicle = params_from_sidecar(meta)        # the sidecar <-> MultirotorParams mapping
     t = log.t
     dt = np.diff(t)
     dt_med = float(np.median(dt))
@@ -452,9 +455,11 @@ def prepare(log: FlightLog, smooth_s: float = 0.4, model=None) -> LogData:
         t=0.5 * (t[:-1] + t[1:]), dt=dt, p_world=p_mid, v_world=0.5 * (v[:-1] + v[1:]),
         R_wb=R, w_body=0.5 * (w[:-1] + w[1:]), thrust_N=T[:-1], moments_body=M[:-1],
         thrust_rate=T_rate, moments_rate=M_rate, height_m=0.5 * (h_row[:-1] + h_row[1:]),
-        mass_kg=float(meta["mass"]), inertia_kgm2=np.asarray(meta["inertia"], dtype=float),
-        g=float(meta["g"]), arm_length_m=float(meta.get("arm_length", TABLE_I.arm_length_m)),
-        yaw_moment_coeff_m=float(meta.get("yaw_moment_coeff", TABLE_I.yaw_moment_coeff_m)))
+        mass_kg=vehicle.mass_kg, inertia_kgm2=np.asarray(vehicle.inertia_kgm2, dtype=float),
+        g=vehicle.g_mps2, arm_length_m=vehicle.arm_length_m,
+        yaw_moment_coeff_m=vehicle.yaw_moment_coeff_m)
+    from .achievable import check_commands
+    commands = check_commands(sig, meta, window)
     meas = {"accel_world": np.diff(v, axis=0) / dt[:, None],
             "alpha_body": np.diff(w, axis=0) / dt[:, None]}
     sigma, floor, noise_src = {}, {}, {}
@@ -524,7 +529,7 @@ def prepare(log: FlightLog, smooth_s: float = 0.4, model=None) -> LogData:
     noise_src = {c: noise_src[c] for c in (*CHANNELS, "pixel_accel_residual")
                  if c in noise_src}
     return LogData(sig=sig, meas=meas, window=window, floor=floor, sigma_meas=sigma,
-                   noise_src=noise_src)
+                   noise_src=noise_src, commands=commands)
 
 
 def channel_names() -> tuple[str, ...]:

@@ -31,9 +31,9 @@ import numpy as np
 from ..control.base import Command, Observation
 from ..control.pid import ImagePID
 
-__all__ = ["StepHoldController", "SpeedSweepController", "altitude_steps",
+__all__ = ["StepHoldController", "SpeedSweepController", "DoubletController", "altitude_steps",
            "MOTOR_LAG_FLIGHT", "GROUND_EFFECT_FLIGHT", "DRAG_FLIGHT",
-           "CAMERA_FLIGHT", "excitation_flight"]
+           "CAMERA_FLIGHT", "DOUBLET_FLIGHT", "excitation_flight"]
 
 
 def altitude_steps(duration_s: float, levels_m: Sequence[float], step_s: float,
@@ -132,6 +132,48 @@ class SpeedSweepController(ImagePID):
         self._last_seen = obs.t         # always "in sight": never the PID's search climb
 
 
+class DoubletController(ImagePID):
+    """Hold the altitude; square-wave position doublets along world x about the start point.
+
+    The horizontal set point jumps between ``-amplitude_m`` and ``+amplitude_m`` (start-
+    relative) every ``half_period_s`` [s]: each edge is a step of the position error, so the
+    cascade asks for its largest tilt at once, and the attitude loop for its largest moments
+    (at a few metres the mixed rotor thrusts leave ``[0, f_max]`` for a few tenths of a
+    second: commands the vehicle cannot achieve).
+
+    Args:
+        amplitude_m: half the doublet's swing [m].
+        half_period_s: time between edges [s].
+        altitude_m: the altitude held [m].
+        **pid_kwargs: passed to :class:`~pinnvs.control.pid.ImagePID`.
+    """
+
+    name = "doublets"
+
+    def __init__(self, amplitude_m: float = 1.5, half_period_s: float = 2.0,
+                 altitude_m: float = 3.0, **pid_kwargs):
+        if not (amplitude_m > 0 and half_period_s > 0):
+            raise ValueError(f"amplitude_m [m] and half_period_s [s] must be > 0, got "
+                             f"{amplitude_m}, {half_period_s}")
+        self.amplitude_m, self.half_period_s = float(amplitude_m), float(half_period_s)
+        self._origin: np.ndarray | None = None
+        super().__init__(altitude_m=altitude_m, task="track", **pid_kwargs)
+
+    def set_point(self, t: float) -> np.ndarray:
+        """Start-relative set point (x, y) [m] at ``t`` [s]."""
+        k = int(np.floor(t / self.half_period_s))
+        return np.array([self.amplitude_m * (1.0 if k % 2 else -1.0), 0.0])
+
+    def _update_target(self, obs: Observation, *_args) -> None:
+        if self._origin is None:
+            self._origin = np.asarray(obs.p_world[:2], dtype=float).copy()
+        self._pt, self._vt = self._origin + self.set_point(obs.t), np.zeros(2)
+        self._last_seen = obs.t         # always "in sight": never the PID's search climb
+
+
+#: square-wave position doublets of +-1.5 m every 2 s at 3 m: saturating commands.
+DOUBLET_FLIGHT = {"amplitude_m": 1.5, "half_period_s": 2.0, "altitude_m": 3.0}
+
 #: hover above the centre of a 1.2 m lemniscate that the ground vehicle drives at 0.8 m/s:
 #: the marker sweeps the image to ~75 px (along v) from its centre instead of staying near it.
 CAMERA_FLIGHT = {"radius_m": 1.2, "speed_mps": 0.8, "altitude_m": 4.0}
@@ -162,13 +204,16 @@ def excitation_flight(kind: str, duration_s: float, seed: int = 0) -> dict:
                 "trajectory": "lemniscate", "radius_m": c["radius_m"],
                 "speed_mps": c["speed_mps"], "altitude_m": c["altitude_m"],
                 "start_offset_m": (-c["radius_m"], 0.0)}
+    if kind == "doublets":
+        return {"controller": DoubletController(**DOUBLET_FLIGHT),
+                "altitude_m": DOUBLET_FLIGHT["altitude_m"], "start_offset_m": (3.0, 0.0)}
     if kind == "drag":
         return {"controller": SpeedSweepController(**DRAG_FLIGHT),
                 "altitude_m": DRAG_FLIGHT["altitude_m"], "start_offset_m": (3.0, 0.0)}
     spec = {"motor_lag": MOTOR_LAG_FLIGHT, "ground_effect": GROUND_EFFECT_FLIGHT}.get(kind)
     if spec is None:
         raise KeyError(f"no excitation flight for '{kind}'; have: motor_lag, ground_effect, "
-                       f"drag, camera")
+                       f"drag, camera, doublets")
     sched = altitude_steps(duration_s + 5.0, spec["levels_m"], spec["step_s"], seed)
     return {"controller": StepHoldController(sched), "altitude_m": float(sched[0, 1]),
             "start_offset_m": (3.0, 0.0)}

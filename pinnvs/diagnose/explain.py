@@ -150,6 +150,8 @@ class Diagnosis:
     error_beyond_noise_after: dict[str, float] = field(default_factory=dict)
     #: the Savitzky-Golay window [s] the log was prepared with
     smooth_s: float = 0.4
+    #: the verdict on the whole log (:mod:`pinnvs.diagnose.verdict`)
+    verdict: "Verdict | None" = None
 
     @property
     def significant(self) -> list[Finding]:
@@ -176,7 +178,10 @@ class Diagnosis:
                 "error_beyond_noise_before": _json_floats(self.error_beyond_noise_before),
                 "error_beyond_noise_after": _json_floats(self.error_beyond_noise_after),
                 "heldout_floor": _json_floats(self.heldout_floor),
-                "noise_floor": self.noise_floor, "n_fit": self.n_fit, "n_test": self.n_test}
+                "noise_floor": self.noise_floor, "n_fit": self.n_fit, "n_test": self.n_test,
+                "verdict": self.verdict.to_json() if self.verdict is not None else None,
+                "commands": (self.data.commands.to_json() if self.data.commands is not None
+                             else None)}
 
     def errors_on(self, log: FlightLog) -> tuple[dict[str, float], dict[str, float]]:
         """Held-out RMS one-step errors ``(before, after)`` of this diagnosis's two models on
@@ -210,6 +215,12 @@ class Diagnosis:
             lines.append(f"  {label:<26}{self.error_before[ch]:9.4f}  "
                          f"{self.error_after[ch]:9.4f} {self.heldout_floor.get(ch, np.nan):7.4f}"
                          f"   {bb:19.4f} {ba:7.4f}")
+        if self.data.commands is not None and not self.data.commands.saturated.any():
+            lines.append("")
+            lines.append(self.data.commands.summary())
+        if self.verdict is not None:
+            lines.append("")
+            lines.append(self.verdict.text())
         return "\n".join(lines)
 
 
@@ -512,6 +523,88 @@ def _physical(D: _Design, selected, nm, train) -> bool:
     return any(c[k] > 0 for k in nn if k in c)
 
 
+def _effect_params(nm: str, coefs: dict[str, dict[str, float]]) -> dict[str, float]:
+    """An effect's fitted coefficients and the parameters derived from them (``from_fit``);
+    where both name a parameter, the derived one (``from_fit`` keeps a drag coefficient that
+    fits slightly negative, within its noise, at 0: that is no violation of a bound)."""
+    params = dict(coefs.get(nm, {}))
+    try:
+        params.update(REGISTRY[nm].from_fit(coefs.get(nm, {}), coefs).params())
+    except (ValueError, NotImplementedError, TypeError):
+        pass
+    return params
+
+
+def _violations(D: _Design, ld: LogData, names, nm: str, train, coefs=None,
+                skip: dict | None = None) -> list[str]:
+    """Why ``nm``'s fit beside ``names`` is outside its physical bounds
+    (:meth:`~pinnvs.effects.base.Effect.violations` on the fitted intervals); ``coefs``: the
+    fit already made (else fitted here on ``train``); ``skip``: undetermined terms."""
+    if coefs is None:
+        beta = _lstsq(_stack(D, names, train), _target(D, names, train))
+        coefs = _split_coef(names, D, beta)
+    params = _effect_params(nm, coefs)
+    for tm in (skip or {}).get(nm, []):
+        params.pop(tm, None)
+    rows = np.unique(D.tidx[train])
+    return REGISTRY[nm].violations(params, ld.sig.subset(rows) if len(rows) else ld.sig)
+
+
+def _out_of_bounds_message(viol: list[str]) -> str:
+    return (f"fits outside its physical bounds ({'; '.join(viol)}): not a finding, but "
+            f"evidence of something the catalog lacks")
+
+
+#: an effect is "accepted mainly because it cancels an earlier one" when, in one channel, the
+#: earlier effects' refit takes back at least this share of its own contribution's power
+CANCEL_SHARE = 0.5
+
+
+def _cancellation(D: _Design, selected, best: str, train) -> str | None:
+    """A message when adding ``best`` to ``selected`` is mainly a cancellation: the change of
+    the earlier effects' fit (``Delta``) undoes, in one channel, at least
+    :data:`CANCEL_SHARE` of the power of ``best``'s own contribution ``c`` (``|c|^2 -
+    |c + Delta|^2`` over ``|c|^2`` summed over the channels; whitened units); ``None`` else.
+    Two effects whose regressors are nearly the same signal there (a ground effect at 1 m
+    and a thrust scale's translational part: cosine 0.998) then stand in for each other with
+    large, opposite coefficients: that is not two findings but a sign of a missing effect."""
+    if not selected:
+        return None
+    k = len(D.terms[best])
+    A_old, A_new = _stack(D, selected, train), _stack(D, selected + [best], train)
+    b_old, b_new = _target(D, selected, train), _target(D, selected + [best], train)
+    beta_old, beta_new = _lstsq(A_old, b_old), _lstsq(A_new, b_new)
+    own = A_new[:, A_old.shape[1]:] @ beta_new[A_old.shape[1]:] if k else np.zeros(len(b_new))
+    if best in D.offset:
+        own = own + D.offset[best][train]
+    delta = A_old @ (beta_new[:A_old.shape[1]] - beta_old) if A_old.shape[1] else 0.0 * own
+    total = float(np.sum(own ** 2))
+    if total <= 0:
+        return None
+    chan = D.chan[train]
+    worst, worst_ch = 0.0, None
+    for c in np.unique(chan):
+        m = chan == c
+        undone = (float(np.sum(own[m] ** 2)) - float(np.sum((own[m] + delta[m]) ** 2))) / total
+        if undone > worst:
+            worst, worst_ch = undone, c
+    if worst < CANCEL_SHARE:
+        return None
+    # the earlier effect whose change undoes most of it
+    m = chan == worst_ch
+    i, by = 0, {}
+    for nm in selected:
+        kk = len(D.terms[nm])
+        d_nm = A_old[:, i:i + kk] @ (beta_new[i:i + kk] - beta_old[i:i + kk])
+        by[nm] = -float(np.sum(own[m] * d_nm[m]))
+        i += kk
+    other = max(by, key=by.get)
+    return (f"accepted mainly by cancelling {other} in the {worst_ch} channel ({100 * worst:.0f} % "
+            f"of its contribution undone there by {other}'s refit): their regressors are "
+            f"nearly the same signal on this flight; not two findings but a sign of an effect "
+            f"the catalog lacks")
+
+
 def _error(res: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, float]:
     out = {"translational": float(rms(np.linalg.norm(res["accel_world"][rows], axis=1))),
            "rotational": float(rms(np.linalg.norm(res["alpha_body"][rows], axis=1)))}
@@ -573,6 +666,8 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
         bad = (dev > 10 * np.median(dev)) & (dev > 10)
         out_t[D.tidx[m][bad]] = True
     keep_t = ~out_t
+    if ld.commands is not None:     # commands no rotor could produce: out of fit and test
+        keep_t &= ~ld.commands.excluded
     finite &= keep_t[D.tidx]
     train = finite & (D.tidx < split - gap)
     test = finite & (D.tidx >= split)
@@ -626,6 +721,16 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
                 f"lowers the error in only {int(np.sum(better & acts))} of the "
                 f"{int(acts.sum())} parts of the fit it acts in (needs {MIN_BLOCKS}): not "
                 f"an effect that holds across the flight"))
+            continue
+        # physical bounds (declared by the effect): a fit outside them is not this effect
+        viol = _violations(D, ld, selected + [best], best, train)
+        if viol:
+            unvalidated[best] = ("out of bounds", _out_of_bounds_message(viol))
+            continue
+        # accepted mainly because it cancels what an earlier effect put in one channel?
+        canc = _cancellation(D, selected, best, train)
+        if canc is not None:
+            unvalidated[best] = ("cancels", canc)
             continue
         # a rival explaining nearly as much competes for the same residual, unless the chosen
         # effect still explains a significant part beyond the rival (its physics tells it apart)
@@ -681,19 +786,36 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
             if len(std_all) else np.full(k, np.inf)
         if nm in std_prof:
             tstat = np.append(tstat, D.value[nm] / max(std_prof[nm], 1e-300))
-        if np.max(tstat) < min_t:
+        if tstat.size == 0 or not np.max(tstat) >= min_t:   # no term left, or NaN: weak
             weak.append(nm)
         i += k
     if weak:
         selected = [s for s in selected if s not in weak]
         beta, coefs = fit(selected)
         std_all, std_prof = _bootstrap(D, selected, train, rng)
-    stds = _split_coef(selected, D, std_all) if len(std_all) else {}
-    for nm, sd in std_prof.items():
-        (pname, _), = REGISTRY[nm].profile.items()
-        stds.setdefault(nm, {})
-        stds[nm] = {k: v for k, v in stds[nm].items() if k != pname}
-        stds[nm][pname] = sd
+    # the final fit within every selected effect's physical bounds (an effect whose fit left
+    # them once the others were fitted beside it is dropped and the rest fitted again)
+    while True:
+        bad = {nm: v for nm in selected
+               if (v := _violations(D, ld, selected, nm, train, coefs=coefs, skip=undetermined))}
+        if not bad:
+            break
+        for nm, v in bad.items():
+            unvalidated[nm] = ("out of bounds", _out_of_bounds_message(v))
+        selected = [s for s in selected if s not in bad]
+        beta, coefs = fit(selected)
+        std_all, std_prof = _bootstrap(D, selected, train, rng)
+
+    def std_of(selected, std_all, std_prof):
+        stds = _split_coef(selected, D, std_all) if len(std_all) else {}
+        for nm, sd in std_prof.items():
+            (pname, _), = REGISTRY[nm].profile.items()
+            stds.setdefault(nm, {})
+            stds[nm] = {k: v for k, v in stds[nm].items() if k != pname}
+            stds[nm][pname] = sd
+        return stds
+
+    stds = std_of(selected, std_all, std_prof)
 
     # ---- held-out shares -------------------------------------------------------------------
     # explained_fraction of an effect: the drop of the held-out residual power, in the
@@ -712,6 +834,22 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
         return float(np.clip(drop / sst, 0.0, 1.0))
 
     shares = {nm: share(nm) for nm in names}
+    # a finding must carry over to the held-out part: an effect whose addition removes less
+    # than min_share of the held-out residual power in its channels is not significant
+    while True:
+        held = [nm for nm in selected if shares[nm] < min_share]
+        if not held:
+            break
+        for nm in held:
+            unvalidated[nm] = ("not significant", (
+                f"explains {100 * shares[nm]:.1f} % of the held-out residual in its channels "
+                f"(needs {100 * min_share:g} %): what it fitted does not carry over to the "
+                f"held-out part of the flight"))
+        selected = [s_ for s_ in selected if s_ not in held]
+        beta, coefs = fit(selected)
+        std_all, std_prof = _bootstrap(D, selected, train, rng)
+        stds = std_of(selected, std_all, std_prof)
+        shares = {nm: share(nm) for nm in names}
 
     # ---- excitation of what was not selected -----------------------------------------------
     # what a typical magnitude would add beyond anything the other effects could explain
@@ -808,7 +946,9 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
         rest.append(Finding(nm, "unavailable", 0.0, message=f"cannot be fitted: {why}"))
     findings.extend(rest)
     floor = {f"{ch} [{CHANNEL_UNITS[ch]}]": [float(x) for x in ld.floor[ch]] for ch in ld.floor}
-    return Diagnosis(findings=findings, error_before=err_before, error_after=err_after,
+    from .verdict import judge
+    verdict = judge(ld, base, after, split, t_rows, err_before, err_after, fl_held, findings)
+    return Diagnosis(verdict=verdict, findings=findings, error_before=err_before, error_after=err_after,
                      model_before=base, model_after=after, fitted=fitted, noise_floor=floor,
                      n_fit=int(np.sum(np.arange(n) < split - gap)), n_test=int(t_rows.sum()),
                      data=ld, split_index=split, test_rows=t_rows, heldout_floor=fl_held,

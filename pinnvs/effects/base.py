@@ -121,6 +121,33 @@ class Effect:
     #: regressor terms whose coefficient is fixed (not fitted), with their value.
     fixed: ClassVar[dict[str, float]] = {}
 
+    # -- physical bounds of a fit -------------------------------------------------------------
+    @classmethod
+    def bounds(cls, sig: Any) -> dict[str, tuple[float, float]]:
+        """Physical bounds ``name -> (low, high)`` of fitted coefficients and derived
+        parameters (in their units), for the vehicle the log's sidecar describes (``sig``: a
+        :class:`pinnvs.effects.signals.Signals`: its ``mass_kg``, ``g``, ``arm_length_m``).
+        A fit outside them is not a finding of this effect: it is evidence of something the
+        catalog lacks. Empty: no bounds declared."""
+        return {}
+
+    @classmethod
+    def violations(cls, params: dict[str, float], sig: Any) -> list[str]:
+        """Why a fit with ``params`` (coefficients and derived parameters) is not this effect
+        on the flight ``sig`` (the fitted intervals): each parameter outside
+        :meth:`bounds`, and, for effects with a domain (ground effect), a fit whose data lie
+        outside it. Empty: the fit is physical."""
+        out = []
+        for k, (lo, hi) in cls.bounds(sig).items():
+            v = params.get(k)
+            if v is None:
+                continue
+            if not (np.isfinite(v) and lo <= v <= hi):
+                unit = cls.coef_units.get(k, "")
+                out.append(f"{k} = {v:.4g}{(' ' + unit) if unit not in ('', '-') else ''} "
+                           f"outside [{lo:.4g}, {hi:.4g}]")
+        return out
+
     # -- injection -------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator) -> None:
         """Called once when a flight starts (draw any random state here, from ``rng``)."""

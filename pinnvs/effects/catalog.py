@@ -15,7 +15,7 @@ Families:
 
 * aerodynamics: :class:`LinearDrag`, :class:`QuadraticDrag`, :class:`PolynomialDrag`,
   :class:`Wind`, :class:`GroundEffect`;
-* actuators: :class:`MotorLag`, :class:`ThrustScale`, :class:`PropellerAsymmetry`,
+* actuators: :class:`MotorLag`, :class:`MotorSpeedLag`, :class:`ThrustScale`, :class:`PropellerAsymmetry`,
   :class:`PropellerElasticity`;
 * rigid body: :class:`TorqueBias` (centre-of-mass offset), :class:`VerticalForce`,
   :class:`GaussianDisturbance` (the paper's N(0, 1) disturbance);
@@ -31,12 +31,14 @@ from typing import ClassVar
 import numpy as np
 
 from ..camera import project
+from ..frames import rotation_xyz  # noqa: F401 - re-exported (it lived here)
 from .base import CameraTruth, Effect, TruthState, register
 from .image_motion import feature_accel_derivative
 from .signals import Signals, allocation_matrix
 
 __all__ = ["LinearDrag", "QuadraticDrag", "PolynomialDrag", "Wind", "GroundEffect",
-           "MotorLag", "ThrustScale", "PropellerAsymmetry", "PropellerElasticity",
+           "MotorLag", "MotorSpeedLag", "rotor_speed_lag_step", "ThrustScale",
+           "PropellerAsymmetry", "PropellerElasticity",
            "TorqueBias", "VerticalForce", "GaussianDisturbance", "CameraFocal", "CameraTilt",
            "PrincipalPoint", "PixelNoise", "PixelLatency", "rotation_xyz",
            "ground_effect_thrust_ratio", "lagged_mean_command"]
@@ -100,6 +102,11 @@ class LinearDrag(Effect):
                 "k_z": {"accel_world": -_proj_world(sig, _P_Z, sig.v_world) / sig.mass_kg}}
 
     @classmethod
+    def bounds(cls, sig):
+        # a drag deceleration above 2 m/s^2 per m/s is a parachute, not a rotor's drag
+        return {"k_xy": (0.0, 2.0 * sig.mass_kg), "k_z": (0.0, 2.0 * sig.mass_kg)}
+
+    @classmethod
     def from_fit(cls, coef, fitted=None):
         return cls(k_xy=max(coef.get("k_xy", 0.0), 0.0), k_z=max(coef.get("k_z", 0.0), 0.0))
 
@@ -134,6 +141,11 @@ class QuadraticDrag(Effect):
     def regressors(cls, sig):
         v = sig.v_world
         return {"c": {"accel_world": -np.linalg.norm(v, axis=1)[:, None] * v / sig.mass_kg}}
+
+    @classmethod
+    def bounds(cls, sig):
+        # c / m above 1 / m: a deceleration of g at ~3 m/s, far above any airframe's drag
+        return {"c": (0.0, 1.0 * sig.mass_kg)}
 
     @classmethod
     def from_fit(cls, coef, fitted=None):
@@ -221,6 +233,12 @@ class Wind(Effect):
                 "Fy_N": {"accel_world": _proj_world(sig, _P_XY, ey) / sig.mass_kg}}
 
     @classmethod
+    def bounds(cls, sig):
+        # a wind force above half the weight is a gale that no multirotor holds position in
+        w = 0.5 * sig.mass_kg * sig.g
+        return {"Fx_N": (-w, w), "Fy_N": (-w, w)}
+
+    @classmethod
     def from_fit(cls, coef, fitted=None):
         k = (fitted or {}).get("linear_drag", {}).get("k_xy", 0.0)
         if k <= 1e-3:
@@ -269,6 +287,31 @@ class GroundEffect(Effect):
         h = np.maximum(sig.height_m, 0.05)
         a = sig.thrust_dir_world * (sig.thrust_N / (16.0 * h ** 2 * sig.mass_kg))[:, None]
         return {"rho2_m2": {"accel_world": a}}
+
+    #: the extra thrust is fitted only where the vehicle comes within this many rotor radii of
+    #: the surface (beyond 4 R it is < 0.4 % of the thrust: a fit there is another signal)
+    DOMAIN_RADII: ClassVar[float] = 4.0
+    #: ... on at least this share of the fitted intervals
+    DOMAIN_SHARE: ClassVar[float] = 0.05
+
+    @classmethod
+    def bounds(cls, sig):
+        # a rotor radius cannot exceed the arm length (adjacent rotors would overlap)
+        return {"rotor_radius_m": (0.0, float(sig.arm_length_m)),
+                "rho2_m2": (0.0, float(sig.arm_length_m) ** 2)}
+
+    @classmethod
+    def violations(cls, params, sig):
+        out = super().violations(params, sig)
+        rho = float(np.sqrt(max(params.get("rho2_m2", 0.0), 0.0)))
+        near = float(np.mean(sig.height_m <= cls.DOMAIN_RADII * max(rho, 1e-9))) \
+            if len(sig) else 0.0
+        if near < cls.DOMAIN_SHARE:
+            out.append(f"the flight comes within {cls.DOMAIN_RADII:g} rotor radii "
+                       f"({cls.DOMAIN_RADII * rho:.3g} m) of the surface in {100 * near:.1f} % "
+                       f"of the fitted samples (needs {100 * cls.DOMAIN_SHARE:g} %): the ground "
+                       f"effect acts only there")
+        return out
 
     @classmethod
     def from_fit(cls, coef, fitted=None):
@@ -357,8 +400,57 @@ class MotorLag(Effect):
             "alpha_body": sig.body_alpha(d[:, 1:])}}
 
     @classmethod
+    def bounds(cls, sig):
+        # not on the edge of its search range: a minimum there is a signal of another shape
+        lo, hi = cls.profile["tau_s"]
+        return {"tau_s": (lo * 1.1, hi / 1.1)}
+
+    @classmethod
     def from_fit(cls, coef, fitted=None):
         return cls(tau_s=max(coef.get("tau_s", cls.typical["tau_s"]), 1e-4))
+
+
+def rotor_speed_lag_step(thrust_cmd_N, thrust_prev_N, dt_s: float, tau_s: float,
+                         max_rotor_thrust_N: float | None = None) -> np.ndarray:
+    """One exact step of a first-order lag in *rotor speed* with thrust ``f = k w^2``.
+
+    ``tau dw/dt = w_cmd - w`` and ``f = k w^2``, so with ``s = sqrt(f / k)`` (``k`` cancels):
+    ``s <- s + (s_cmd - s)(1 - exp(-dt / tau))``, ``s_cmd = sqrt(clip(f_cmd, 0, f_max))`` (a
+    motor's speed command cannot be negative or beyond its maximum), ``f = s^2`` [N]. Small
+    steps about ``f_0`` behave as a thrust lag of the same ``tau``; large ones do not: the
+    thrust rises and falls along ``w^2``, faster up than down from a low speed.
+    """
+    f_cmd = np.asarray(thrust_cmd_N, dtype=float)
+    hi = np.inf if max_rotor_thrust_N is None else float(max_rotor_thrust_N)
+    s_cmd = np.sqrt(np.clip(f_cmd, 0.0, hi))
+    s = np.sqrt(np.maximum(np.asarray(thrust_prev_N, dtype=float), 0.0))
+    s = s + (s_cmd - s) * (1.0 - np.exp(-dt_s / tau_s))
+    return s * s
+
+
+@register
+@dataclass
+class MotorSpeedLag(Effect):
+    """First-order lag of each rotor's *speed*, thrust ``~ w^2`` (a motor and its propeller's
+    inertia, with the ESC taking a speed command): ``tau dw_i/dt = w_i,cmd - w_i``, ``f_i = k
+    w_i^2`` (:func:`rotor_speed_lag_step`, exact per physics step). The speed command is
+    clipped to ``[0, w_max]``: a motor cannot spin backwards, so a commanded negative rotor
+    thrust (a saturating manoeuvre) produces none. For small signals about hover this is
+    :class:`MotorLag` with the same ``tau``; for large ones the ``w^2`` shape differs.
+    Injected by the simulator; not in the diagnosis library (the diagnosis's thrust-domain
+    lag is its small-signal approximation).
+    """
+
+    tau_s: float = 0.03
+    name: ClassVar[str] = "motor_speed_lag"
+    channel: ClassVar[str] = "actuator"
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.tau_s) and self.tau_s > 0):
+            raise ValueError(f"motor_speed_lag: tau_s [s] must be > 0, got {self.tau_s}")
+
+    def actuate(self, thrust_cmd_N, thrust_prev_N, dt, s):
+        return rotor_speed_lag_step(thrust_cmd_N, thrust_prev_N, dt, self.tau_s)
 
 
 @register
@@ -393,6 +485,14 @@ class ThrustScale(Effect):
         return {"delta": {"accel_world": sig.thrust_dir_world
                           * (sig.thrust_N / sig.mass_kg)[:, None],
                           "alpha_body": sig.body_alpha(sig.moments_body)}}
+
+    #: the band of a thrust-coefficient error: more than 30 % off is a wrong vehicle in the
+    #: sidecar (mass, motors), or commands the rotors did not achieve, not an actuator effect
+    BAND: ClassVar[float] = 0.3
+
+    @classmethod
+    def bounds(cls, sig):
+        return {"delta": (-cls.BAND, cls.BAND)}
 
     @classmethod
     def from_fit(cls, coef, fitted=None):
@@ -511,6 +611,12 @@ class TorqueBias(Effect):
                 "com_y_m": {"alpha_body": sig.body_alpha(np.column_stack([-T, z, z]))}}
 
     @classmethod
+    def bounds(cls, sig):
+        # a centre of mass a quarter of the arm off the rotors' centre could not be trimmed
+        r = 0.25 * float(sig.arm_length_m)
+        return {"com_x_m": (-r, r), "com_y_m": (-r, r)}
+
+    @classmethod
     def from_fit(cls, coef, fitted=None):
         return cls(com_x_m=coef.get("com_x_m", 0.0), com_y_m=coef.get("com_y_m", 0.0))
 
@@ -538,6 +644,12 @@ class VerticalForce(Effect):
         a = np.zeros((len(sig), 3))
         a[:, 2] = 1.0 / sig.mass_kg
         return {"force_z_N": {"accel_world": a}}
+
+    @classmethod
+    def bounds(cls, sig):
+        # half the weight: beyond it the sidecar's mass (or g) is wrong, not a force missing
+        w = 0.5 * sig.mass_kg * sig.g
+        return {"force_z_N": (-w, w)}
 
     @classmethod
     def from_fit(cls, coef, fitted=None):
@@ -580,17 +692,6 @@ class GaussianDisturbance(Effect):
 # =========================================================================================
 # camera
 # =========================================================================================
-def rotation_xyz(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
-    """``Rx(roll) Ry(pitch) Rz(yaw)`` about the camera's own x, y, z axes."""
-    cr, sr = np.cos(roll_rad), np.sin(roll_rad)
-    cp, sp = np.cos(pitch_rad), np.sin(pitch_rad)
-    cy, sy = np.cos(yaw_rad), np.sin(yaw_rad)
-    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return Rx @ Ry @ Rz
-
-
 @register
 @dataclass
 class CameraFocal(Effect):
@@ -624,6 +725,11 @@ class CameraFocal(Effect):
         if sig.has_corners:
             out["pixel_accel"] = feature_accel_derivative(sig, focal_scale=True)
         return {"delta": out}
+
+    @classmethod
+    def bounds(cls, sig):
+        # a focal length off by half is not a calibration error (scale > 0 in any case)
+        return {"delta": (-0.5, 0.5)}
 
     @classmethod
     def from_fit(cls, coef, fitted=None):
@@ -673,6 +779,12 @@ class CameraTilt(Effect):
             if sig.has_corners:
                 out[name]["pixel_accel"] = feature_accel_derivative(sig, axis=int(np.argmax(e)))
         return out
+
+    @classmethod
+    def bounds(cls, sig):
+        # 20 degrees: beyond it the small-angle regressor does not hold, nor does the mount
+        a = float(np.radians(20.0))
+        return {k: (-a, a) for k in ("roll_rad", "pitch_rad", "yaw_rad")}
 
     @classmethod
     def from_fit(cls, coef, fitted=None):

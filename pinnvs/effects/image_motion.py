@@ -39,6 +39,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from ..camera import camera_twist, depth_on_plane, pixel_motion
+from ..frames import rotation_xyz
 from .signals import Signals
 
 __all__ = ["marker_centre_px", "target_yaw_rate", "relative_camera_twist", "corner_depths_m",
@@ -212,7 +213,6 @@ def feature_accel_derivative(sig: Signals, *, focal_scale: bool = False,
         hi = predict_feature_accel(sig, f_px=f * (1 + eps))
         lo = predict_feature_accel(sig, f_px=f * (1 - eps))
     else:
-        from .catalog import rotation_xyz   # the catalog imports this module
         e = np.zeros(3)
         e[axis] = eps
         hi = predict_feature_accel(sig, R_body_cam=R_bc @ rotation_xyz(*e))

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..params import TABLE_I
 from ..rotors import allocation_matrix, allocation_matrix_inverse
 
 __all__ = ["Signals", "CHANNELS", "CHANNEL_UNITS", "allocation_matrix"]
@@ -80,8 +81,8 @@ class Signals:
     mass_kg: float
     inertia_kgm2: np.ndarray
     g: float
-    arm_length_m: float = 0.225
-    yaw_moment_coeff_m: float = 0.016
+    arm_length_m: float = TABLE_I.arm_length_m
+    yaw_moment_coeff_m: float = TABLE_I.yaw_moment_coeff_m
     uv_meas_px: np.ndarray | None = None
     p_cam_m: np.ndarray | None = None
     f_px: float | None = None

@@ -57,39 +57,14 @@ __all__ = ["AttitudeSetpoint", "RatesSetpoint", "Autopilot", "MavlinkAutopilot",
            "LANDED_RANGE_M", "LOOPBACK", "check_loopback", "reset_parser", "make_autopilot",
            "add_arguments", "run", "main"]
 
-#: The only address the MAVLink link binds to or talks to.
-LOOPBACK = "127.0.0.1"
+# the loopback UDP helpers live in pinnvs.px4.udp (shared with the camera link, without an
+# import cycle); re-exported here for the callers that name them from this module
+from .udp import LOOPBACK, check_loopback, datagrams_from  # noqa: E402
 #: Land detector: range below this [m] and |v_z| below LANDED_SPEED_MPS means on the ground
 #: (at rest the range sensor reads 0.075 m: legs 0.16 m below the centre of mass, sensor 0.06
 #: m below it... see pinnvs.sim.scene.GEOMETRY).
 LANDED_RANGE_M = 0.20
 LANDED_SPEED_MPS = 0.25
-
-
-def check_loopback(host: str) -> str:
-    """Refuse any address but 127.0.0.1 (this link is for a simulator on this machine)."""
-    if host not in (LOOPBACK, "localhost"):
-        raise ValueError(f"the MAVLink link binds to and talks to {LOOPBACK} only, got {host!r}")
-    return LOOPBACK
-
-
-def datagrams_from(sock, peer, timeout_s: float = 0.0):
-    """Yield every datagram waiting on ``sock`` that came from ``peer`` (others are skipped),
-    waiting up to ``timeout_s`` [s] for the first; stops when the socket is drained, or when
-    the far end is not (yet) listening (ICMP port unreachable on loopback)."""
-    try:
-        ready, _, _ = select.select([sock], [], [], max(timeout_s, 0.0))
-    except InterruptedError:
-        return
-    if not ready:
-        return
-    while True:
-        try:
-            data, addr = sock.recvfrom(65535)
-        except (BlockingIOError, InterruptedError, ConnectionError):
-            return
-        if addr == peer:
-            yield data
 
 
 @dataclass(frozen=True)
@@ -159,6 +134,10 @@ class Autopilot:
         self.after_tick: list = []
         #: the :class:`~pinnvs.px4.camera_link.WorldCamera` of this simulated world, if any
         self.world_camera = None
+        #: a :class:`pinnvs.px4.ulog.UlogRecorder`: when set, every outer period is logged as
+        #: PX4 logs it (state at the period's start, the mean command held over it)
+        self.ulog = None
+        self._ulog_state = None
         self.meas = plant.measure()
 
     # -- starting states ---------------------------------------------------------------------
@@ -237,6 +216,9 @@ class Autopilot:
         self.meas = m = self.plant.measure()
         if self._ticks % self.outer_every == 0:
             self._outer()
+            if self.ulog is not None:
+                self._ulog_state = (m.t, m.p_world.copy(), m.v_world.copy(), m.q_wb.copy(),
+                                    m.w_body.copy(), self.landed())
         self._ticks += 1
         c = self.commander
         thrust, moments = 0.0, np.zeros(3)
@@ -264,6 +246,9 @@ class Autopilot:
             self.mean_thrust_N = self._sum_thrust / self.outer_every
             self.mean_moments_body_Nm = self._sum_moments / self.outer_every
             self._sum_thrust, self._sum_moments = 0.0, np.zeros(3)
+            if self.ulog is not None and self._ulog_state is not None:
+                st = self._ulog_state
+                self.ulog.record(*st[:5], self.mean_thrust_N, self.mean_moments_body_Nm, st[5])
         for hook in self.after_tick:
             hook()
 
@@ -615,6 +600,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="COM_DISARM_LAND [s]: on the ground before auto-disarm (PX4: 2)")
     p.add_argument("--duration", type=float, default=None,
                    help="stop after this much simulated time [s] (default: run until killed)")
+    p.add_argument("--ulog", default=None, metavar="PATH.ulg",
+                   help="write the flight as a PX4 ULog here when the autopilot stops")
     p.add_argument("--idle-exit", type=float, default=None,
                    help="exit when no MAVLink message has come for this many wall seconds "
                         "(default: never)")
@@ -688,6 +675,9 @@ def run(args: argparse.Namespace) -> int:
                         args.effects, args.seed, timing, start_xy_m=args.start_xy,
                         camera=args.camera, camera_hz=args.camera_hz,
                         estimator_noise=args.estimator_noise)
+    if getattr(args, "ulog", None):
+        from .ulog import UlogRecorder
+        ap.ulog = UlogRecorder(ap.params)
     server = MavlinkAutopilot(ap, port=args.port, speed=args.speed,
                               camera_port=args.camera_port)
     line = f"pinnvs-autopilot listening on {LOOPBACK}:{server.port}"
@@ -703,6 +693,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         server.close()
         ap.plant.close()
+        if ap.ulog is not None and len(ap.ulog):
+            print(f"wrote {ap.ulog.write(args.ulog)}", flush=True)
     s = server.stats
     print(f"pinnvs-autopilot stopped at t = {ap.t:.3f} s: {s.messages} messages, "
           f"{s.bad_datagrams} bad datagrams, {s.rejected_messages} rejected", flush=True)

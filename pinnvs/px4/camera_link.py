@@ -45,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..sim.vision import CameraFrame
+from .udp import LOOPBACK, check_loopback, datagrams_from
 
 __all__ = ["AgvOdometry", "WorldCamera", "CameraLink", "InProcessCameraLink",
            "UdpCameraServer", "UdpCameraLink", "encode_frame", "encode_odometry",
@@ -256,7 +257,6 @@ class UdpCameraServer:
     :class:`WorldCamera`'s frames and odometry to whoever sent SUBSCRIBE last."""
 
     def __init__(self, world: WorldCamera, port: int = 0):
-        from .autopilot import LOOPBACK
         self.world = world
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((LOOPBACK, int(port)))
@@ -323,7 +323,6 @@ class UdpCameraLink(CameraLink):
 
     def __init__(self, port: int, speed: float = 1.0, wait_s: float = 0.05,
                  description: str = "camera over UDP"):
-        from .autopilot import LOOPBACK, check_loopback
         self.addr = (check_loopback(LOOPBACK), int(port))
         self.speed = float(speed)
         self.wait_s = float(wait_s)
@@ -341,7 +340,6 @@ class UdpCameraLink(CameraLink):
         self.sock.sendto(encode_subscribe(), self.addr)
 
     def _pump(self, timeout_s: float = 0.0) -> None:
-        from .autopilot import datagrams_from
         for data in datagrams_from(self.sock, self.addr, timeout_s):
             try:
                 kind, msg = decode_message(data)

@@ -25,7 +25,8 @@ import pandas as pd
 
 from ..control.base import Command, Controller, Observation
 from ..frames import R_BODY_CAM_NOMINAL
-from ..logs import FlightLog, IMAGE_COLUMNS, REQUIRED_COLUMNS, TARGET_COLUMNS
+from ..logs import (FlightLog, IMAGE_COLUMNS, REQUIRED_COLUMNS, TARGET_COLUMNS,
+                    vehicle_sidecar)
 from ..params import TABLE_I, MultirotorParams
 from ..sim.scene import GEOMETRY
 from ..sim.vision import CameraFrame
@@ -149,8 +150,7 @@ def fly_offboard(flight: FlightInterface, controller: Controller, duration_s: fl
         df = df.drop(columns=list(TARGET_COLUMNS))
     df["visible"] = df["visible"].astype(np.int8)
     cp = params.camera
-    meta = {"mass": params.mass_kg, "inertia": list(params.inertia_kgm2), "g": params.g_mps2,
-            "dt": dt, "f": cp.f_px, "width": cp.width_px, "height": cp.height_px,
+    meta = {**vehicle_sidecar(params), "dt": dt, "f": cp.f_px, "width": cp.width_px, "height": cp.height_px,
             "marker_size": cp.marker_size_m, "source": source,
             "backend": type(flight).__name__, "controller": getattr(controller, "name", "?"),
             "camera": camera.description, "target": "AGV odometry",
