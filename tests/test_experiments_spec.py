@@ -118,3 +118,15 @@ def test_pid_flight_is_cached_and_its_percent_is_against_its_reference(tmp_path)
     # a camera 70 % off is another flight (its own PID reference), and it is flown differently
     off = run_spec(spec.replace(focal_scale=1.7), store)
     assert off.spec.is_reference and off.dtw_m != first.dtw_m
+
+
+def test_nominal_nmpc_reference_reports_its_fallbacks(tmp_path):
+    spec = ExperimentSpec(controller="nmpc", reference="nmpc", duration_s=3.0, seed=2)
+    if availability(spec) is not None:
+        pytest.skip(availability(spec))
+    out = run_spec(spec, ResultStore(tmp_path))
+    assert out.spec.is_reference and out.percent_dtw == 100.0 and out.status == "ok"
+    ticks = ResultStore(tmp_path).get(spec).result["ticks"]
+    outer = {k: v for k, v in ticks.items() if k != "solver_failures"}
+    assert sum(outer.values()) == 150                       # 3 s at 50 Hz, every tick counted
+    assert out.n_fallbacks == sum(v for k, v in outer.items() if k != "solver")

@@ -3,8 +3,8 @@ arithmetic of its claims that needs no experiment.
 
 * :data:`PRINTED`: every number of Tables II-VII and of the text's claims, as printed;
 * :func:`grid`: the specs of one item (``fig4``, ``table2``, ``table4``, ``table5`` (Fig. 5),
-  ``fig6``, ``fig7``, ``table7``, and our own ``pid_reference``, ``seed_spread``,
-  ``pid_grid``), at full size or quick;
+  ``fig6``, ``fig7``, ``table7``, and our own ``pid_reference``, ``nmpc_reference``,
+  ``seed_spread``, ``pid_grid``), at full size or quick;
 * :func:`arithmetic_checks`: the claims recomputed from the paper's own tables.
 
 Where the paper leaves a setting open we choose it here, once, and say so:
@@ -91,7 +91,7 @@ PRINTED: dict[str, Any] = {
 
 #: the items :func:`grid` knows, in the paper's order, then ours
 ITEMS = ("fig4", "table2", "table4", "table5", "fig6", "fig7", "table7",
-         "pid_reference", "seed_spread", "pid_grid")
+         "pid_reference", "nmpc_reference", "seed_spread", "pid_grid")
 
 
 def flight_duration_s(trajectory: str, radius_m: float, speed_mps: float,
@@ -149,6 +149,13 @@ def grid(item: str, quick: bool) -> list[ExperimentSpec]:
     if item == "pid_reference":   # the PID runs Table II divides by, and its 70 % camera twin
         return [_spec("lemniscate", 1.0, 0.5, quick, seed=s, focal_scale=f)
                 for f in (1.0, FOCAL_SCALE_70) for s in seeds]
+    if item == "nmpc_reference":   # Tables IV-VII divide by these: the NMPC, nominal model
+        table4 = [_spec(tr, 2.0, 0.5, quick, controller="nmpc", focal_scale=FOCAL_SCALE_70,
+                        reference="nmpc", seed=s)
+                  for tr in (("lemniscate",) if quick else TRAJS) for s in seeds]
+        table2 = [_spec("lemniscate", 1.0, 0.5, quick, controller="nmpc", reference="nmpc",
+                        seed=s) for s in seeds]      # Table II's flight, beside the PID
+        return table4 + table2
     if item == "seed_spread":
         n = 5 if quick else 20
         return [_spec("lemniscate", 1.0, 0.5, quick, seed=s) for s in range(n)]

@@ -8,10 +8,11 @@
    (or loads it from its own cache) and returns a :class:`pinnvs.learn.DiscreteModel`;
 2. **the controller**: ``pid`` is the image PID (:class:`pinnvs.control.pid.ImagePID`, it uses
    no model); ``nmpc`` comes from ``pinnvs.control.mpc.experiment_controller(model, *,
-   altitude_m, quick)``, a :class:`~pinnvs.control.base.Controller` on that model (for the
-   nominal model it is given :class:`pinnvs.learn.NominalADVSModel`). Both are imported only
-   when a spec needs them: while a module or function is missing, :class:`NotAvailable` says
-   which;
+   altitude_m, quick)`` where that exists (the controller's own choice of settings for the
+   results), else it is :class:`pinnvs.control.mpc.controller.NMPCController` ``(model,
+   altitude_m=...)`` with its defaults; for the nominal model it is given
+   :class:`pinnvs.learn.NominalADVSModel`. Both are imported only when a spec needs them:
+   while a module or function is missing, :class:`NotAvailable` says which;
 3. **the flight**: :func:`pinnvs.sim.runner.fly` with the spec's path, effects (the preset
    drawn from the seed, plus ``camera_focal:scale=focal_scale``), estimator noise and camera,
    with ``truth=True``: the controller sees the estimate, the metric is judged on the
@@ -19,7 +20,8 @@
 4. **the metrics**: the DTW per sample and the RMS tracking error
    (:mod:`pinnvs.experiments.metrics`), the flight's status, the fraction of samples with the
    marker in view, and the controller's fallback count where it reports one (an attribute
-   ``n_fallbacks`` or the sidecar's ``fallbacks``).
+   ``n_fallbacks``, the NMPC's ticks not commanded by its solver, or the sidecar's
+   ``fallbacks``).
 
 :func:`run_spec` adds the cache and the %DTW: it looks the spec up in the store, computes and
 stores it if absent, does the same for its reference run
@@ -43,12 +45,15 @@ from .spec import LEARNED_MODELS, ExperimentSpec
 from .store import TRACK_COLUMNS, ResultStore
 
 __all__ = ["NotAvailable", "Outcome", "availability", "resolve_model", "resolve_controller",
-           "fly_spec", "compute", "run_spec", "lookup", "LEARN_HOOK", "NMPC_HOOK"]
+           "fly_spec", "compute", "run_spec", "lookup", "LEARN_HOOK", "NMPC_HOOK",
+           "NMPC_CLASS"]
 
 #: ``module:function`` a learned model comes from
 LEARN_HOOK = ("pinnvs.learn", "experiment_model")
-#: ``module:function`` the NMPC comes from
+#: ``module:function`` the NMPC comes from, if it exists ...
 NMPC_HOOK = ("pinnvs.control.mpc", "experiment_controller")
+#: ... else this class, with its defaults
+NMPC_CLASS = ("pinnvs.control.mpc.controller", "NMPCController")
 
 
 class NotAvailable(RuntimeError):
@@ -76,7 +81,8 @@ def availability(spec: ExperimentSpec) -> str | None:
     if spec.model in LEARNED_MODELS:
         needs.append((LEARN_HOOK, f"the {spec.model} model"))
     if spec.controller == "nmpc":
-        needs.append((NMPC_HOOK, "the NMPC"))
+        if _optional(*NMPC_HOOK) is None:
+            needs.append((NMPC_CLASS, "the NMPC"))
         if spec.model == "nominal":
             needs.append((("pinnvs.learn", "NominalADVSModel"), "the nominal NMPC"))
     reasons = []
@@ -99,12 +105,38 @@ def resolve_model(spec: ExperimentSpec):
               gazebo_fraction=spec.gazebo_fraction, seed=spec.seed, quick=spec.quick)
 
 
+def _optional(module: str, name: str):
+    """``module.name`` if both exist, else None."""
+    try:
+        return _hook(module, name, needed_for=name)
+    except NotAvailable:
+        return None
+
+
 def resolve_controller(spec: ExperimentSpec, model=None):
     """``"pid"`` or the NMPC controller object on ``model``."""
     if spec.controller == "pid":
         return "pid"
-    fn = _hook(*NMPC_HOOK, needed_for="the NMPC")
-    return fn(model, altitude_m=spec.altitude_m, quick=spec.quick)
+    fn = _optional(*NMPC_HOOK)
+    if fn is not None:
+        return fn(model, altitude_m=spec.altitude_m, quick=spec.quick)
+    cls = _hook(*NMPC_CLASS, needed_for="the NMPC")
+    return cls(model=model, altitude_m=spec.altitude_m)
+
+
+def _controller_report(ctrl) -> tuple[int | None, dict | None, dict]:
+    """``(n_fallbacks, ticks by source, timing)`` of a controller after a flight."""
+    n = getattr(ctrl, "n_fallbacks", None)
+    info = getattr(ctrl, "sidecar_info", None)
+    info = info() if callable(info) else info
+    nm = (info or {}).get("nmpc") if isinstance(info, dict) else None
+    if not isinstance(nm, dict):
+        return (None if n is None else int(n)), None, {}
+    ticks = {k: int(v) for k, v in nm.get("ticks", {}).items()}
+    if n is None and ticks:
+        n = sum(v for k, v in ticks.items() if k not in ("solver", "solver_failures"))
+    timing = {k: nm[k] for k in ("solve_ms_median", "solve_ms_p99") if k in nm}
+    return (None if n is None else int(n)), ticks, timing
 
 
 def _estimator(name: str):
@@ -154,7 +186,7 @@ def compute(spec: ExperimentSpec, progress: bool = False):
     t_model = time.perf_counter() - t0
     log = fly_spec(spec, ctrl, progress=progress)
     judged = log.truth   # the exact state: for judging only (the controller saw the estimate)
-    fallbacks = getattr(ctrl, "n_fallbacks", None)
+    fallbacks, ticks, timing = _controller_report(ctrl)
     if fallbacks is None:
         fallbacks = log.meta.get("fallbacks")
     result: dict[str, Any] = {
@@ -164,9 +196,10 @@ def compute(spec: ExperimentSpec, progress: bool = False):
         "n_samples": len(log),
         "visible_fraction": float(np.mean(log.col("visible"))),
         "n_fallbacks": None if fallbacks is None else int(fallbacks),
+        "ticks": ticks,
     }
     info = {"wall_s": time.perf_counter() - t0, "model_s": t_model,
-            "host": socket.gethostname(), "pid": os.getpid()}
+            "host": socket.gethostname(), "pid": os.getpid(), **timing}
     return result, judged.data.loc[:, list(TRACK_COLUMNS)].copy(), info
 
 

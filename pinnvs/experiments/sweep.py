@@ -144,8 +144,12 @@ def run_sweep(specs: Iterable[ExperimentSpec], store: ResultStore | None = None,
     cluster = client = bar = None
     try:
         if scheduler is None:
+            # one BLAS / OpenMP thread a worker: the workers are the parallelism (threaded
+            # BLAS on a busy machine made the NMPC's steps 25x slower)
+            one = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                                    "MKL_NUM_THREADS")}
             cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
+                                   dashboard_address=None, env=one)
             client = Client(cluster)
         else:
             client = Client(scheduler)
