@@ -47,6 +47,8 @@ def test_physics_points_inside_the_image_and_the_envelope():
     assert np.all(np.abs(P.u[:, 0] / mg - 1) <= env.thrust_frac)
     assert np.all(np.hypot(P.u[:, 1], P.u[:, 2]) <= env.u_xy_max_N)
     assert np.all(np.abs(P.u[:, 3:5]) <= env.moment_xy_max_Nm)
+    inside = env.contains(P.eta, P.u)
+    assert all(v.all() for v in inside.values())
     # the corners are a 0.5 m square seen from the pose: its apparent size and the attitude
     # give back the height (an independent reconstruction)
     for k in range(0, 600, 37):

@@ -133,6 +133,35 @@ class Envelope:
         if self.tilt_max_rad >= math.pi / 2:
             raise ValueError(f"Envelope.tilt_max_rad must be < pi/2, got {self.tilt_max_rad}")
 
+    def contains(self, eta, u, n_points: int = 4) -> dict[str, np.ndarray]:
+        """Per quantity, whether each sample ``eta (N, 4n+8)``, ``u (N, 6)`` lies inside.
+
+        Keys: ``h``, ``h_dot``, ``pixels`` (every corner inside the image margin), ``tilt``,
+        ``roll/pitch rate``, ``yaw rate``, ``u_z``, ``u_xy``, ``moment_xy``, ``moment_z``.
+        The horizontal speed is not a state (only through the pixel rates), so it is not
+        checked here.
+        """
+        lay = StateLayout(n_points)
+        eta, u = np.atleast_2d(eta), np.atleast_2d(u)
+        r = eta[:, lay.r]
+        w2 = CAMERA.width_px / 2 - self.image_margin_px
+        h2 = CAMERA.height_px / 2 - self.image_margin_px
+        eul, rates = eta[:, lay.euler], eta[:, lay.euler_rates]
+        mg = TABLE_I.mass_kg * TABLE_I.g_mps2
+        return {
+            "h": (eta[:, 0] >= self.h_m[0]) & (eta[:, 0] <= self.h_m[1]),
+            "h_dot": np.abs(eta[:, 1]) <= self.v_z_max_mps,
+            "pixels": np.all(np.abs(r[:, 0::2]) < w2, axis=1)
+            & np.all(np.abs(r[:, 1::2]) < h2, axis=1),
+            "tilt": np.hypot(eul[:, 0], eul[:, 1]) <= self.tilt_max_rad,
+            "roll/pitch rate": np.all(np.abs(rates[:, :2]) <= self.rate_rp_max_radps, axis=1),
+            "yaw rate": np.abs(rates[:, 2]) <= self.rate_yaw_max_radps,
+            "u_z": np.abs(u[:, 0] / mg - 1.0) <= self.thrust_frac,
+            "u_xy": np.hypot(u[:, 1], u[:, 2]) <= self.u_xy_max_N,
+            "moment_xy": np.all(np.abs(u[:, 3:5]) <= self.moment_xy_max_Nm, axis=1),
+            "moment_z": np.abs(u[:, 5]) <= self.moment_z_max_Nm,
+        }
+
 
 @dataclass(frozen=True)
 class ParameterSpread:
