@@ -2,12 +2,13 @@
 
 Both train at ``N_p + N_r = 4000`` and skewness ``epsilon = 1`` (``N_p = N_r = 2000``; KNODE
 sees only the 2000 rows of D), by the same full-batch L-BFGS (strong Wolfe), float64, one
-thread, the same 2 x 64 tanh network, side by side in one run. Each stops when its held-out
-loss, the open-loop pixel RMS error at :data:`HORIZON_S` on the held-out flights
+thread, the same 2 x 64 tanh network, side by side in one run. The held-out loss is the open-loop
+pixel RMS error at :data:`HORIZON_S` on the held-out flights
 (:func:`pinnvs.learn.scoring.heldout_metric`; the one-step loss is dominated by the noise of
-the measured rates), reaches the target, a fixed fraction :data:`TARGET_OF_NOMINAL` of the
-nominal model's, or when it has not improved for :data:`PATIENCE` chunks of 25 iterations;
-the printed figure is the wall-clock time to the target and the ratio KNODE / PINN
+the measured rates). Each model trains until its held-out loss has not improved by 1 % for
+:data:`PATIENCE` checks (every 10 iterations); printed are the times to two held-out losses,
+a fixed fraction :data:`TARGET_OF_NOMINAL` of the nominal model's and the tightest both
+reach, and to convergence, with the ratios KNODE / PINN
 (target: PINN <= 60 s here, >= 2x faster than KNODE; the paper, Table III at epsilon = 1:
 1193 s vs 2633 s on a laptop GPU, a ratio of 2.2).
 
@@ -27,8 +28,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 TARGET_OF_NOMINAL = 0.6
 #: the open-loop horizon of the held-out loss [s]
 HORIZON_S = 0.2
-#: chunks (of 25 iterations) without a 1 % improvement before a model is given up on
-PATIENCE = 8
+#: held-out checks (every 10 iterations) without a 1 % improvement: converged
+PATIENCE = 20
 #: L-BFGS iteration budget of each model (stops earlier at the target)
 MAX_ITER = 4000
 
@@ -57,7 +58,10 @@ def sets(total: int = 4000, epsilon: float = 1.0):
 
 def run(P, D, H, target_of_nominal: float = TARGET_OF_NOMINAL, max_iter: int = MAX_ITER,
         progress: bool = False) -> dict:
-    """Train both to the target; returns their histories and times."""
+    """Train both (after a small warm-up fit each) until their held-out loss stops improving
+    (:data:`PATIENCE`); times to a held-out loss are read off the histories (held-out checks
+    every 10 iterations). Returns the histories, the two targets and the times to them."""
+    import numpy as np
     import torch
 
     from pinnvs.learn import KNODE, PINN, KNODEConfig, NominalADVSModel, PINNConfig
@@ -66,17 +70,26 @@ def run(P, D, H, target_of_nominal: float = TARGET_OF_NOMINAL, max_iter: int = M
     torch.set_num_threads(1)
     metric = heldout_metric(H, "open_loop", HORIZON_S)
     nominal = metric(NominalADVSModel())
-    target = target_of_nominal * nominal
-    out = {"nominal_heldout": nominal, "target": target}
-    for name, model, kw in (
-            ("PINN", PINN(PINNConfig(max_iter=max_iter, patience=PATIENCE)), dict(physics=P)),
-            ("KNODE", KNODE(KNODEConfig(max_iter=max_iter, patience=PATIENCE)), {})):
+    out = {"nominal_heldout": nominal, "target_fixed": target_of_nominal * nominal}
+    makers = {"PINN": (lambda it: PINN(PINNConfig(max_iter=it, chunk=10, patience=PATIENCE)),
+                       dict(physics=P)),
+              "KNODE": (lambda it: KNODE(KNODEConfig(max_iter=it, chunk=10,
+                                                     patience=PATIENCE)), {})}
+    for name, (make, kw) in makers.items():
+        make(2).fit(D, progress=False, **kw)                   # warm-up: imports, caches
         t0 = time.perf_counter()
-        model.fit(D, heldout=metric, target_heldout=target, progress=progress, **kw)
+        model = make(max_iter).fit(D, heldout=metric, progress=progress, **kw)
         h = model.history
         out[name] = {"seconds": time.perf_counter() - t0, "iterations": h.iteration[-1],
-                     "heldout": h.heldout[-1], "best_heldout": min(h.heldout),
-                     "reached": h.heldout[-1] <= target, "stopped": h.stopped, "model": model}
+                     "t": np.asarray(h.seconds), "heldout": np.asarray(h.heldout),
+                     "best": float(np.min(h.heldout)), "stopped": h.stopped, "model": model}
+    # the tightest held-out loss both reach (10 % above the worse of their best)
+    out["target_common"] = 1.1 * max(out["PINN"]["best"], out["KNODE"]["best"])
+    for name in ("PINN", "KNODE"):
+        m = out[name]
+        for key in ("target_fixed", "target_common"):
+            hit = np.flatnonzero(m["heldout"] <= out[key])
+            m["time_to_" + key] = float(m["t"][hit[0]]) if hit.size else float("nan")
     return out
 
 
@@ -84,22 +97,20 @@ def main() -> None:
     P, D, H, label = sets()
     print(f"   data: {label}; N_p = {len(P.T_s)}, N_r = {len(D.T_s)}, held-out pairs {len(H.T_s)}")
     r = run(P, D, H)
-    print(f"   held-out loss (open-loop pixel RMS at {HORIZON_S} s): nominal "
-          f"{r['nominal_heldout']:.4g} px, target {r['target']:.4g} px "
-          f"({TARGET_OF_NOMINAL:g} x nominal)")
+    print(f"   held-out loss: open-loop pixel RMS at {HORIZON_S} s on the held-out flights; "
+          f"nominal model {r['nominal_heldout']:.1f} px")
     for name in ("PINN", "KNODE"):
         m = r[name]
-        tag = "reached" if m["reached"] else f"NOT reached (best {m['best_heldout']:.4g})"
-        print(f"   {name:5s}: {m['seconds']:7.1f} s, {m['iterations']:5d} L-BFGS iterations, "
-              f"held-out {m['heldout']:.4g} px {tag}; stopped: {m['stopped']}")
-    p, k = r["PINN"], r["KNODE"]
-    if p["reached"] and k["reached"]:
-        print(f"   KNODE / PINN time to the same held-out loss: {k['seconds'] / p['seconds']:.2f}x "
-              f"(target >= 2x, PINN <= 60 s; paper 2633 s / 1193 s = {2633 / 1193:.2f}x)")
-    else:
-        who = [n for n in ("PINN", "KNODE") if not r[n]["reached"]]
-        print(f"   ratio undefined: {', '.join(who)} did not reach the target in {MAX_ITER} "
-              f"iterations (or gave up after {PATIENCE} flat chunks)")
+        print(f"   {name:5s}: converged in {m['seconds']:6.1f} s, {m['iterations']:5d} L-BFGS "
+              f"iterations, best held-out {m['best']:.1f} px ({m['stopped']})")
+    for key, what in (("target_fixed", f"{TARGET_OF_NOMINAL:g} x nominal"),
+                      ("target_common", "1.1 x the worse model's best")):
+        tp, tk = r["PINN"]["time_to_" + key], r["KNODE"]["time_to_" + key]
+        print(f"   to {r[key]:.1f} px ({what}): PINN {tp:.1f} s, KNODE {tk:.1f} s, "
+              f"KNODE / PINN {tk / tp:.2f}x")
+    tp, tk = r["PINN"]["seconds"], r["KNODE"]["seconds"]
+    print(f"   to convergence: KNODE / PINN {tk / tp:.2f}x (target >= 2x, PINN <= 60 s; "
+          f"paper, Table III at epsilon = 1: 2633 s / 1193 s = {2633 / 1193:.2f}x)")
 
 
 if __name__ == "__main__":

@@ -141,8 +141,8 @@ def residual_forms(P, eta, u, T_grid, config: PINNConfig | None = None,
     test states ``(eta, u)``, measures at each ``T`` in ``T_grid`` [s] the RMS error (over
     states and components, each component scaled by its RMS increment ``F_N(T) - eta``) of
     each PINN, and of the explicit-Euler step ``eta + T f_N(eta, u)``, against the nominal RK4
-    flow map. Returns ``{"T_s", "flow", "printed", "euler"}`` (arrays over ``T_grid``) and the
-    two models.
+    flow map, and of each PINN against the Euler step. Returns ``{"T_s", "flow", "printed",
+    "euler", "flow_to_euler", "printed_to_euler"}`` (arrays over ``T_grid``) and the models.
     """
     from ..augmented import advs_derivative
 
@@ -151,17 +151,21 @@ def residual_forms(P, eta, u, T_grid, config: PINNConfig | None = None,
     printed = PINN(replace(cfg, residual="printed")).fit(None, physics=P, progress=progress)
     nom = NominalADVSModel()
     f0 = advs_derivative(eta, u)
-    out = {"T_s": np.asarray(T_grid, float), "flow": [], "printed": [], "euler": []}
+    keys = ("flow", "printed", "euler", "flow_to_euler", "printed_to_euler")
+    out = {"T_s": np.asarray(T_grid, float)} | {k: [] for k in keys}
     for T in T_grid:
         ref = nom.step(eta, u, float(T))
         inc = np.sqrt(np.mean((ref - eta) ** 2, axis=0))
         keep = inc > 1e-9
-        for name, pred in (("flow", flow.step(eta, u, float(T))),
-                           ("printed", printed.step(eta, u, float(T))),
-                           ("euler", eta + float(T) * f0)):
-            rel = np.sqrt(np.mean((pred - ref) ** 2, axis=0))[keep] / inc[keep]
-            out[name].append(float(np.sqrt(np.mean(rel ** 2))))
-    for k in ("flow", "printed", "euler"):
+        euler = eta + float(T) * f0
+        pred = {"flow": flow.step(eta, u, float(T)), "printed": printed.step(eta, u, float(T)),
+                "euler": euler}
+        pairs = {"flow": ("flow", ref), "printed": ("printed", ref), "euler": ("euler", ref),
+                 "flow_to_euler": ("flow", euler), "printed_to_euler": ("printed", euler)}
+        for k, (a, b) in pairs.items():
+            rel = np.sqrt(np.mean((pred[a] - b) ** 2, axis=0))[keep] / inc[keep]
+            out[k].append(float(np.sqrt(np.mean(rel ** 2))))
+    for k in keys:
         out[k] = np.asarray(out[k])
     out["models"] = {"flow": flow, "printed": printed}
     return out
