@@ -15,8 +15,10 @@
    beside the paper's Jetson Nano numbers. We did not build Tube MPC or Adaptive MPC: their
    rows are the paper's only.
 
-One core (``OPENBLAS_NUM_THREADS=1``); the machine is shared, so absolute times are noisy and
-the ratios are what to read. ``PINNVS_QUICK=1`` shortens everything.
+One core (``OPENBLAS_NUM_THREADS=1``); the machine is shared, so wall-clock times move with its
+load (printed): each figure is given as wall-clock time and as the process CPU time
+(``time.process_time``: all its threads, without the time spent waiting for a core), and the
+ratios are what to read. ``PINNVS_QUICK=1`` shortens everything.
 """
 from __future__ import annotations
 
@@ -100,12 +102,14 @@ def _record_flight(duration_s: float):
 
     ctrl = NMPCController()
     times: list[float] = []
+    cpu: list[float] = []
     inner = ctrl.update
 
     def timed(obs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         cmd = inner(obs)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         return cmd
 
     ctrl.update = timed
@@ -115,7 +119,7 @@ def _record_flight(duration_s: float):
     ok = h["source"] == "solver"
     d = log.data
     err = np.hypot(d.x - d.tx, d.y - d.ty).to_numpy()
-    return (np.array(times)[ok], h["solve_ms"][ok] * 1e-3, h["eta"][ok], h["eta_d"][ok],
+    return (np.array(times)[ok], np.array(cpu)[ok], h["eta"][ok], h["eta_d"][ok],
             ctrl.counters, float(err.mean()), float(d.visible.mean()))
 
 
@@ -133,34 +137,38 @@ def _replay(model, etas, etads, n_ipopt: int) -> dict:
     rti.step(etas[0], etads[0])          # first call: buffers, maps
     ip.solve(etas[0], etads[0])          # builds the NLP
     rti.reset()
-    t_rti, J_rti = [], []
+    t_rti, c_rti, J_rti = [], [], []
     for e, ed in zip(etas, etads):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         plan = rti.step(e, ed)
         t_rti.append(time.perf_counter() - t0)
+        c_rti.append(time.process_time() - c0)
         J_rti.append(plan.J)
-    t_ip, J_ip, warm = [], [], None
+    t_ip, c_ip, J_ip, warm = [], [], [], None
     for e, ed in zip(etas[:n_ipopt], etads[:n_ipopt]):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         plan = ip.solve(e, ed, warm=None if warm is None else warm.shifted())
         t_ip.append(time.perf_counter() - t0)
+        c_ip.append(time.process_time() - c0)
         J_ip.append(plan.J)
         warm = plan
     gap = (np.array(J_rti[:n_ipopt]) - np.array(J_ip)) / np.array(J_ip)
-    return {"rti": t_rti, "ipopt": t_ip, "gap": gap, "backend": rti.derivs.backend}
+    return {"rti": t_rti, "ipopt": t_ip, "rti_cpu": c_rti, "ipopt_cpu": c_ip, "gap": gap,
+            "backend": rti.derivs.backend}
 
 
 def _print_pair(title: str, r: dict) -> None:
-    a, b = _stats(r["rti"]), _stats(r["ipopt"])
     print(f"   {title}")
-    print(f"   {'method':34s} {'median ms':>10s} {'p99 ms':>9s} {'mean ms':>9s} {'steps':>6s}")
-    print(f"   {'real-time iteration (' + r['backend'] + ')':34s} {a[0]:10.3f} {a[1]:9.3f} "
-          f"{a[2]:9.3f} {len(r['rti']):6d}")
-    print(f"   {'IPOPT to convergence':34s} {b[0]:10.1f} {b[1]:9.1f} {b[2]:9.1f} "
-          f"{len(r['ipopt']):6d}")
-    print(f"   ratio IPOPT / RTI: median {b[0] / a[0]:.0f}x, p99 {b[1] / a[1]:.0f}x, "
-          f"mean {b[2] / a[2]:.0f}x   (target >= 100x; RTI target median <= 0.5 ms, "
-          f"p99 <= 1.5 ms)")
+    print(f"   {'method':40s} {'median ms':>10s} {'p99 ms':>9s} {'mean ms':>9s} {'steps':>6s}")
+    for clock, suffix in (("wall", ""), ("cpu", "_cpu")):
+        a, b = _stats(r["rti" + suffix]), _stats(r["ipopt" + suffix])
+        print(f"   {'real-time iteration (' + r['backend'] + '), ' + clock:40s} {a[0]:10.3f} "
+              f"{a[1]:9.3f} {a[2]:9.3f} {len(r['rti']):6d}")
+        print(f"   {'IPOPT to convergence, ' + clock:40s} {b[0]:10.1f} {b[1]:9.1f} {b[2]:9.1f} "
+              f"{len(r['ipopt']):6d}")
+        print(f"   ratio IPOPT / RTI ({clock}): median {b[0] / a[0]:.0f}x, p99 {b[1] / a[1]:.0f}x,"
+              f" mean {b[2] / a[2]:.0f}x   (targets: >= 100x; RTI median <= 0.5 ms, "
+              f"p99 <= 1.5 ms)")
     g = r["gap"]
     print(f"   RTI plan cost above IPOPT's on the same states: median {100 * np.median(g):.2f} %,"
           f" p90 {100 * np.percentile(g, 90):.2f} %", flush=True)
@@ -172,7 +180,8 @@ def main() -> None:
     quick = quick_mode()
     dur = 4.0 if quick else 20.0
     n_ipopt = 15 if quick else 60
-    upd, solve, etas, etads, counters, err, vis = _record_flight(dur)
+    print(f"   load average (1, 5, 15 min): {os.getloadavg()} on {os.cpu_count()} cores")
+    upd, upd_cpu, etas, etads, counters, err, vis = _record_flight(dur)
     print(f"   closed loop: lemniscate r = 2.5 m at 1.5 m/s, {dur:g} s, NMPC (RTI, nominal, "
           f"N = 25): tracking error mean {err:.3f} m, marker visible {100 * vis:.1f} %, "
           f"ticks {counters}")
@@ -187,7 +196,7 @@ def main() -> None:
           f"mean / median")
     for name, (pm, pmed) in PAPER_TABLE_VI.items():
         if name == "Proposed":
-            for label, t in (("proposed (update)", upd), ("proposed (solve)", solve)):
+            for label, t in (("proposed, wall", upd), ("proposed, cpu", upd_cpu)):
                 med, p99, mean = (x * 1e-3 for x in _stats(t))
                 print(f"   {label:22s} {mean:10.2e} {med:10.2e} {p99:10.2e}   {pm:.2e} / {pmed:.2e}")
         else:

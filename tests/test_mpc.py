@@ -117,7 +117,12 @@ def test_condensed_gradient_and_hessian(problem):
     A, B = J[:, :, :24], J[:, :, 24:]
     wx, wu = p.weights(N_TEST)
     Wx, Wu = wx[:, None] * p.Q, wu[:, None] * p.R
-    H, h, c, P = condense(A, B, F - X[1:], Wx, Wx * (X[1:] - eta_d), Wu, Wu * (U - p.u_hover))
+    H, h, c, P = condense(A, B, F - X[1:], Wx, Wx * (X[1:] - eta_d), Wu, Wu * (U - p.u_hover),
+                          impl="numpy")
+    Hc, hc, _, _ = condense(A, B, F - X[1:], Wx, Wx * (X[1:] - eta_d), Wu,
+                            Wu * (U - p.u_hover), impl="c")     # the compiled recursion
+    assert np.allclose(Hc, H, rtol=1e-12, atol=1e-12 * np.abs(H).max())
+    assert np.allclose(hc, h, rtol=1e-12, atol=1e-12 * np.abs(h).max())
     assert np.allclose(c, 0, atol=1e-9)             # a rollout has no gaps
 
     def J_of(Uf):

@@ -43,12 +43,14 @@ def cache_dir() -> Path:
     return Path(root) / "mpc"
 
 
-def _compile(c_source: str, name: str) -> Path | None:
-    """The shared library of ``c_source`` (cached by its hash); None without a compiler."""
+def _compile(c_source: str, name: str,
+             flag_sets=(("-O2",), ("-O1",), ("-O0",))) -> Path | None:
+    """The shared library of ``c_source`` (cached by the hash of the source and the flags);
+    the first flag set that builds wins; None without a compiler or if none builds."""
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         return None
-    digest = hashlib.sha256(c_source.encode()).hexdigest()[:20]
+    digest = hashlib.sha256((c_source + repr(flag_sets)).encode()).hexdigest()[:20]
     out_dir = cache_dir()
     out_dir.mkdir(parents=True, exist_ok=True)
     lib = out_dir / f"{name}_{digest}.so"
@@ -58,8 +60,8 @@ def _compile(c_source: str, name: str) -> Path | None:
         src = Path(tmp) / f"{name}.c"
         src.write_text(c_source)
         tmp_lib = Path(tmp) / "lib.so"
-        for opt in ("-O2", "-O1", "-O0"):
-            r = subprocess.run([cc, opt, "-fPIC", "-shared", str(src), "-o", str(tmp_lib)],
+        for flags in flag_sets:
+            r = subprocess.run([cc, *flags, "-fPIC", "-shared", str(src), "-o", str(tmp_lib)],
                                capture_output=True)
             if r.returncode == 0:
                 os.replace(tmp_lib, lib)     # atomic: a half-written library is never seen

@@ -8,7 +8,8 @@ previous plan:
    in one compiled call (:class:`~.codegen.StageDerivatives`), and the gaps
    ``d_i = F(X_bar_i, U_bar_i) - X_bar_{i+1}`` (multiple shooting: the plan need not be a
    rollout);
-2. **condense** (:func:`condense`) the linearised dynamics
+2. **condense** (:func:`condense`; its backward pass compiled from ``condense.c`` when a C
+   compiler is there, else NumPy) the linearised dynamics
    ``dX_{i+1} = A_i dX_i + B_i dU_i + d_i``, ``dX_0 = 0``, into a dense QP in the input steps
    only, ``min 1/2 dU' H dU + h' dU`` with the Gauss-Newton Hessian of Eq. 20 (and of the
    slack penalty: the squared violation of the soft state box, whose active set is the one of
@@ -32,8 +33,11 @@ model or the QP gave a non-finite number (the controller's fallback takes over).
 """
 from __future__ import annotations
 
+import ctypes
 import math
 import time
+from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 from scipy.linalg import lapack
@@ -60,8 +64,26 @@ def forward_sensitivities(A: np.ndarray, B: np.ndarray, d: np.ndarray
     return c, P
 
 
+@lru_cache(maxsize=1)
+def _c_condense():
+    """The compiled backward pass (``condense.c`` beside this file), or None."""
+    from .codegen import _compile
+
+    path = Path(__file__).with_name("condense.c")
+    if not path.exists():          # an install without the C source: NumPy does it
+        return None
+    src = path.read_text()
+    lib = _compile(src, "pinnvs_condense", (("-O3", "-march=native"), ("-O2",)))
+    if lib is None:
+        return None
+    f = ctypes.CDLL(str(lib)).pinnvs_condense_bwd
+    f.restype = None
+    f.argtypes = [ctypes.c_int] * 3 + [ctypes.c_void_p] * 10
+    return f
+
+
 def condense(A: np.ndarray, B: np.ndarray, d: np.ndarray, Wx: np.ndarray, qx: np.ndarray,
-             Wu: np.ndarray, qu: np.ndarray, sens=None):
+             Wu: np.ndarray, qu: np.ndarray, sens=None, impl: str = "auto"):
     """The condensed Gauss-Newton QP of a linear time-varying horizon.
 
     Dynamics ``dx_{i+1} = A_i dx_i + B_i du_i + d_i``, ``dx_0 = 0`` (``i = 0..N-1``); cost
@@ -75,6 +97,9 @@ def condense(A: np.ndarray, B: np.ndarray, d: np.ndarray, Wx: np.ndarray, qx: np
         ``H (N nu, N nu)``, ``h (N nu,)`` of ``1/2 dU' H dU + h' dU`` (plus a constant), and
         ``(c, P)`` of :func:`forward_sensitivities`.
 
+    ``impl``: ``"numpy"`` (below), ``"c"`` (the same recursion compiled from ``condense.c``,
+    no Python between the stages) or ``"auto"`` (C when a compiler built it).
+
     The Hessian without the ``(N nx) x (N nu)`` product: with ``M_N = W_N``,
     ``M_i = W_i + A_i' M_{i+1} A_i`` and ``lambda_i = q_i + A_i' lambda_{i+1}``,
     ``H_jj = B_j' M_{j+1} B_j + Wu_j``, ``H_ij = (P_{j+1})_i' M_{j+1} B_j`` (``i < j``),
@@ -84,6 +109,19 @@ def condense(A: np.ndarray, B: np.ndarray, d: np.ndarray, Wx: np.ndarray, qx: np
     c, P = forward_sensitivities(A, B, d) if sens is None else sens
     # the constant-term gradient of the state cost at dX = c: qx + Wx c
     qxc = qx + Wx * c[1:]
+    if impl not in ("auto", "numpy", "c"):
+        raise ValueError(f"impl must be 'auto', 'numpy' or 'c', got {impl!r}")
+    f = _c_condense() if impl in ("auto", "c") and nu <= 64 else None
+    if impl == "c" and f is None:
+        raise RuntimeError("the C condensing could not be built (no compiler?)")
+    if f is not None:
+        arrs = [np.ascontiguousarray(a, dtype=float) for a in (A, B, P, Wx, qxc, Wu, qu)]
+        H = np.empty((N * nu, N * nu))
+        h = np.empty(N * nu)
+        work = np.empty(3 * nx * nx + nx * nu + 2 * nx)
+        f(N, nx, nu, *(a.ctypes.data for a in arrs), H.ctypes.data, h.ctypes.data,
+          work.ctypes.data)
+        return H, h, c, P
     H = np.empty((N * nu, N * nu))
     h = np.empty(N * nu)
     M = np.diag(Wx[N - 1])
