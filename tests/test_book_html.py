@@ -196,3 +196,27 @@ def test_stats_count_shown_and_folded_code(book):
         == (2, 2, 2, 1)
     assert st.prose_lines == 3                # 200 characters at 90 a line
     assert "02-b.html" in chk.format_stats([st])
+
+
+@pytest.mark.skipif(chk.find_browser() is None, reason="no headless Chromium on the PATH")
+def test_browser_finds_what_overflows_and_nothing_else(tmp_path):
+    """Laid out by Chromium: a wide output and a wide table overflow; a short one does not."""
+    style = ("<style>main article { width: 600px; } pre { overflow-x: auto; } "
+             ".pst-scrollable-table-container { overflow-x: auto; }</style>")
+    wide_row = "".join(f"<td>{'x' * 12}{i}</td>" for i in range(12))
+    body = (f"<div class='cell'><div class='cell_output'><pre>{'y' * 300}</pre></div></div>"
+            f"<div class='cell'><div class='cell_output'><pre>short</pre></div></div>"
+            f"<div class='pst-scrollable-table-container'><table><caption>"
+            f"<span class='caption-number'>Table 1.1 </span></caption><tr>{wide_row}</tr>"
+            f"</table></div>"
+            f"<div class='cell'><details><summary>s</summary><div class='cell_input'>"
+            f"<pre>{'z' * 200}</pre></div></details></div>")
+    page_html = page("1. A", body).replace("<head>", "<head>" + style)
+    (tmp_path / "01-a.html").write_text(page_html, encoding="utf-8")
+    (tmp_path / "index.html").write_text('<meta http-equiv="Refresh" content="0; url=01-a.html"'
+                                         ' />', encoding="utf-8")
+    report = chk.check_book(tmp_path, chk.find_browser())
+    in_browser = [p for p in report.problems if "in the browser" in p]
+    kinds = sorted(p.split(": ", 1)[1].split(" ", 1)[0] for p in in_browser)
+    assert kinds == ["output", "table"], report.problems
+    assert report.stats[0].code_scrolls == 1          # the folded code cell, opened

@@ -10,7 +10,12 @@ Fails (exit status 1, one line per problem) on, in each page's ``<main>``:
 
 Tables without a numbered caption are listed as warnings (they do not fail).
 
-**Width budget.** Headless Chromium is not installed here, so nothing is laid out; widths are
+**In a browser** (``--browser``, the default when a ``chromium`` is on the PATH): each page is
+loaded in headless Chromium at a 1440 x 900 window with every folded cell opened, and an
+element overflows when it reaches past the text column or scrolls sideways: display equations,
+tables, figures and cell outputs fail; code cells that scroll are counted (``--stats``).
+
+**Width budget** (always; the only check where no browser is installed): widths are
 estimated from the HTML. The theme's text column is about ``COLUMN_PX`` = 700 px wide (a 1440 px
 window; measured on the built pages: figures are shrunk to 676-700 px). An image is drawn at its
 intrinsic pixel width and shrunk to the column; shrinking it by more than ``1 / IMAGE_SLACK``
@@ -21,16 +26,21 @@ only at spaces) at ``CHAR_PX`` per character plus ``CELL_PAD_PX`` of padding; a 
 narrowest layout is wider than the column overflows it. The estimate is a lower bound: it never
 fails a table that fits.
 
-Usage: ``python tools/check_book_html.py book/_build/html [--stats]``; ``--stats`` also prints,
-per page, prose lines, shown and folded code lines, captioned figures, long code lines.
+Usage: ``python tools/check_book_html.py book/_build/html [--stats] [--browser|--no-browser]``;
+``--stats`` also prints, per page, prose lines, shown and folded code lines, captioned figures,
+code lines over 88 characters and, with a browser, code cells that scroll sideways.
 """
 from __future__ import annotations
 
 import argparse
 import math
+import json
 import re
+import shutil
 import struct
+import subprocess
 import sys
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import unquote, urlsplit
@@ -68,6 +78,7 @@ class PageStats:
     cells: int = 0
     cells_long_lines: int = 0
     outputs_long_lines: int = 0
+    code_scrolls: int | None = None
 
 
 @dataclass
@@ -264,23 +275,119 @@ def check_page(root: Path, path: Path, chapters: set[int],
     report.stats.append(st)
 
 
-def check_book(root: Path) -> Report:
+# ---------------------------------------------------------------- in a browser
+BROWSER_WINDOW = (1440, 900)
+_PROBE = """<script>
+window.addEventListener('load', function () { setTimeout(function () {
+  document.querySelectorAll('details').forEach(function (d) { d.open = true; });
+  setTimeout(function () {
+    var main = document.querySelector('main article') || document.querySelector('main');
+    var col = main.getBoundingClientRect(), out = [];
+    var sel = 'figure, img, table, .pst-scrollable-table-container, div.math, '
+            + 'div.cell_output pre, div.output pre, div.cell_input pre';
+    main.querySelectorAll(sel).forEach(function (el) {
+      var r = el.getBoundingClientRect();
+      if (r.width === 0) return;
+      if (el.matches('table') && el.closest('.pst-scrollable-table-container')) return;
+      var scroll = el.scrollWidth - el.clientWidth, past = r.right - col.right;
+      if (scroll > 2 || past > 2) {
+        var kind = el.closest('div.cell_input') ? 'code' :
+                   el.closest('div.cell_output, div.output') ? 'output' :
+                   el.matches('div.math') ? 'equation' :
+                   el.matches('figure, img') ? 'figure' : 'table';
+        var cap = el.closest('figure, table') || el.querySelector('table');
+        cap = cap && cap.querySelector('.caption-number');
+        out.push({kind: kind, scroll: scroll, past: Math.round(past),
+                  label: cap ? cap.textContent.trim() : (el.textContent || '').trim().slice(0, 50)});
+      }
+    });
+    document.body.setAttribute('data-overflow',
+                               JSON.stringify({column: Math.round(col.width), items: out}));
+  }, 1500);
+}, 3000); });
+</script>"""
+
+
+def find_browser() -> str | None:
+    """A headless-capable Chromium on the PATH, or None."""
+    for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable"):
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+def browser_overflows(root: Path, pages: list[Path], browser: str) -> dict[str, dict]:
+    """Lay each page out in headless Chromium; ``{page: {"column": px, "items": [...]}}``.
+
+    The pages are copied with a probe script added (the build is not touched). A page whose
+    probe did not report (a crash, a timeout) maps to ``{"error": ...}``.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+    from html import unescape
+
+    def lay_out(target: Path) -> dict:
+        cmd = [browser, "--headless", "--no-sandbox", "--disable-gpu",
+               f"--window-size={BROWSER_WINDOW[0]},{BROWSER_WINDOW[1]}",
+               "--virtual-time-budget=20000", "--dump-dom", target.as_uri()]
+        try:
+            dom = subprocess.run(cmd, capture_output=True, text=True, timeout=120).stdout
+        except subprocess.TimeoutExpired:
+            return {"error": "timed out"}
+        m = re.search(r'data-overflow="([^"]*)"', dom)
+        return json.loads(unescape(m.group(1))) if m else {"error": "no layout reported"}
+
+    with tempfile.TemporaryDirectory(prefix="book-html-") as tmp:
+        copy = Path(tmp) / "html"
+        shutil.copytree(root, copy)
+        targets = {}
+        for page in pages:
+            rel = page.relative_to(root).as_posix()
+            text = (copy / rel).read_text(encoding="utf-8", errors="replace")
+            if "<main" not in text:          # a redirect (index.html), not a page
+                continue
+            (copy / rel).write_text(text.replace("</body>", _PROBE + "</body>"),
+                                    encoding="utf-8")
+            targets[rel] = copy / rel
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            laid_out = pool.map(lay_out, targets.values())
+            return dict(zip(targets, laid_out))
+
+
+def check_book(root: Path, browser: str | None = None) -> Report:
     report = Report()
     chapters = chapter_numbers(root)
     id_cache: dict[Path, set[str]] = {}
-    for path in sorted(root.glob("*.html")):
-        if path.name in NOT_A_PAGE:
-            continue
+    pages = [p for p in sorted(root.glob("*.html")) if p.name not in NOT_A_PAGE]
+    for path in pages:
         check_page(root, path, chapters, id_cache, report)
+    if browser:
+        laid_out = browser_overflows(root, pages, browser)
+        by_page = {s.page: s for s in report.stats}
+        for page, res in laid_out.items():
+            if "error" in res:
+                report.problems.append(f"{page}: the browser check failed ({res['error']})")
+                continue
+            items = res["items"]
+            if page in by_page:
+                by_page[page].code_scrolls = sum(i["kind"] == "code" for i in items)
+            for it in items:
+                if it["kind"] == "code":
+                    continue
+                report.problems.append(
+                    f"{page}: {it['kind']} {it['label']!r} overflows the {res['column']} px "
+                    f"column in the browser (scrolls {it['scroll']} px, reaches "
+                    f"{it['past']} px past the column)")
     return report
 
 
 def format_stats(stats: list[PageStats]) -> str:
     head = ("page", "prose", "code shown", "code folded", "figures", "captioned",
-            "tables", "captioned", "cells", ">88 in", ">88 out")
+            "tables", "captioned", "cells", ">88 in", ">88 out", "code scrolls")
     rows = [head] + [(s.page, s.prose_lines, s.code_lines_shown, s.code_lines_folded,
                       s.figures, s.figures_captioned, s.tables, s.tables_captioned, s.cells,
-                      s.cells_long_lines, s.outputs_long_lines) for s in stats]
+                      s.cells_long_lines, s.outputs_long_lines,
+                      "-" if s.code_scrolls is None else s.code_scrolls) for s in stats]
     w = [max(len(str(r[i])) for r in rows) for i in range(len(head))]
     return "\n".join("  ".join(str(v).rjust(w[i]) if i else str(v).ljust(w[i])
                                for i, v in enumerate(r)) for r in rows)
@@ -290,12 +397,21 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("html_root")
     ap.add_argument("--stats", action="store_true", help="print per-page measurements")
+    ap.add_argument("--browser", dest="browser", action="store_true", default=None,
+                    help="also lay the pages out in headless Chromium (default: if found)")
+    ap.add_argument("--no-browser", dest="browser", action="store_false")
     args = ap.parse_args(argv)
     root = Path(args.html_root)
     if not list(root.glob("*.html")):
         print(f"no HTML found under {root}", file=sys.stderr)
         return 1
-    report = check_book(root)
+    browser = find_browser() if args.browser is not False else None
+    if args.browser and browser is None:
+        print("--browser: no chromium on the PATH", file=sys.stderr)
+        return 1
+    if browser is None:
+        print("no headless Chromium: widths checked by the width budget only")
+    report = check_book(root, browser)
     if args.stats:
         print(format_stats(report.stats))
     for w in report.warnings:
