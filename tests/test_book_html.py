@@ -7,6 +7,7 @@ nothing on the page that is right.
 from __future__ import annotations
 
 import importlib.util
+import re
 import struct
 import sys
 import zlib
@@ -220,3 +221,32 @@ def test_browser_finds_what_overflows_and_nothing_else(tmp_path):
     kinds = sorted(p.split(": ", 1)[1].split(" ", 1)[0] for p in in_browser)
     assert kinds == ["output", "table"], report.problems
     assert report.stats[0].code_scrolls == 1          # the folded code cell, opened
+
+
+def test_every_cited_key_is_in_the_bibliography_and_entries_are_complete():
+    """{cite} keys in the book's pages exist in references.bib; each entry names its work."""
+    from pybtex.database import parse_file
+    bib = parse_file(ROOT / "book" / "references.bib")
+    cited = set()
+    for md in sorted((ROOT / "book").glob("*.md")):
+        if md.name == "CONVENTIONS.md":           # its examples cite a placeholder key
+            continue
+        for keys in re.findall(r"\{cite(?::[pt])?\}`([^`]+)`", md.read_text(encoding="utf-8")):
+            cited |= {k.strip() for k in keys.split(",")}
+    assert cited, "the book cites nothing"
+    assert cited <= set(bib.entries), sorted(cited - set(bib.entries))
+    for key, entry in bib.entries.items():
+        assert entry.persons.get("author") and entry.fields.get("title"), key
+        assert entry.fields.get("year") or entry.fields.get("howpublished"), key
+
+
+def test_book_config_has_no_thebe_and_loads_the_bibliography():
+    import yaml
+    cfg = yaml.safe_load((ROOT / "book" / "_config.yml").read_text())
+    extensions = cfg["sphinx"]["config"]["extensions"]
+    assert "sphinx_thebe" not in extensions          # it declared THEBE_JS_URL twice a page
+    assert {"sphinxcontrib.bibtex", "sphinx-mathjax-offline", "myst_nb"} <= set(extensions)
+    assert cfg["bibtex_bibfiles"] == ["references.bib"]
+    toc = yaml.safe_load((ROOT / "book" / "_toc.yml").read_text())
+    numbered = [part.get("numbered") for part in toc["parts"]]
+    assert numbered[:-1] and all(numbered[:-1]) and not numbered[-1]   # the appendix is not
