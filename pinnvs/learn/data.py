@@ -21,7 +21,8 @@ estimator) and half "real experiments" (the ``real`` preset, EKF-like estimator 
 camera whose true focal length is ``s`` times the nominal one, ``s = (1 + e)^U[-1, 1]``
 log-uniform in ``[1 / 1.7038, 1.7038]`` by default: the paper's 70.38 % miscalibration either
 way, set as the ``camera_focal`` effect in place of the preset's own 5 %; with ``s`` below
-about 0.7 the image PID limit-cycles, with ``s`` above 1.4 it loses the narrower view often). Both are simulations of ours; nothing here was flown. The learner
+about 0.7 the image PID limit-cycles, with ``s`` above 1.4 it loses the narrower view often).
+Both are simulations of ours; nothing here was flown. The learner
 never reads the simulator's truth: ``eta`` is :func:`pinnvs.measured.advs_states_from_log` of
 the logged (measured) columns, and a pair is kept only when both ends (and every sample between)
 are valid. ``T`` is the log interval (``s / log_hz``). Held-out flights (the paper's lemniscate
@@ -49,7 +50,7 @@ from ..frames import R_BODY_CAM_NOMINAL, euler_to_rotmat
 from ..params import CAMERA, TABLE_I
 from ..quick import pick
 from .base import NominalADVSModel
-from .cache import cache_path, cached, data_cache_root
+from .cache import cache_path, cached
 
 __all__ = ["Envelope", "ParameterSpread", "PhysicsConfig", "PhysicsSet", "TransitionConfig",
            "TransitionSet", "FlightSpec", "make_physics_set", "make_transition_set",
@@ -626,7 +627,8 @@ def fly_flight(spec: FlightSpec, config: TransitionConfig, truth: bool = False):
 def transitions_from_log(log, steps=(1,), n_points: int = 4,
                          h_sources=("range", "coast"), rate_filter_tau_s: float = 0.0
                          ) -> dict[str, np.ndarray]:
-    """Eq. 18's pairs from one log's measured columns (:func:`pinnvs.measured.advs_states_from_log`).
+    """Eq. 18's pairs from one log's measured columns
+    (:func:`pinnvs.measured.advs_states_from_log`).
 
     A pair ``(eta[j], u[j], eta[j+s])`` is kept when every sample ``j .. j+s`` is valid and
     has its height from one of ``h_sources`` (default: the range sensor, read or coasted; the
