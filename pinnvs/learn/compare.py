@@ -44,20 +44,24 @@ def table_iii_claims(table: dict = TABLE_III_PAPER) -> dict:
             "gap_high_eps_pct": float(100 * (k[-1] / p[-1] - 1))}
 
 
-def fit_all(P, D, H=None, pinn: PINNConfig | None = None, knode: KNODEConfig | None = None,
+def fit_all(P, D, V=None, pinn: PINNConfig | None = None, knode: KNODEConfig | None = None,
             gp: GPConfig | None = None, patience: int | None = None, progress: bool = True,
             horizon_s: float = 0.2) -> dict:
     """The five models on the same P and D: ``{"nominal", "PINN", "KNODE", "GP",
     "data-driven"}`` (the data-driven net with the PINN's architecture and settings).
 
-    With ``H`` and ``patience``, the networks stop once their held-out open-loop error at
-    ``horizon_s`` stops improving (:func:`~pinnvs.learn.scoring.heldout_metric`).
+    With a validation set ``V`` (flights of neither D nor the held-out set) and ``patience``,
+    the networks stop early: training ends once their open-loop error on ``V`` at
+    ``horizon_s`` has not improved for ``patience`` chunks, and the weights of the best check
+    are kept (:func:`~pinnvs.learn.scoring.heldout_metric`).
     """
     pinn = pinn or PINNConfig()
     knode = knode or KNODEConfig()
-    if patience is not None:
-        pinn, knode = replace(pinn, patience=patience), replace(knode, patience=patience)
-    metric = None if H is None else heldout_metric(H, "open_loop", horizon_s)
+    metric = None
+    if V is not None and patience is not None:
+        pinn = replace(pinn, patience=patience, restore_best=True)
+        knode = replace(knode, patience=patience, restore_best=True)
+        metric = heldout_metric(V, "open_loop", horizon_s)
     return {"nominal": NominalADVSModel(),
             "PINN": PINN(pinn).fit(D, physics=P, heldout=metric, progress=progress),
             "KNODE": KNODE(knode).fit(D, heldout=metric, progress=progress),
@@ -86,9 +90,10 @@ def training_time_sweep(P_pool, D_pool, H, epsilons=TABLE_III_PAPER["epsilon"],
                         horizon_s: float = 0.2, seed: int = 0, progress: bool = True):
     """Table III measured: for each epsilon, ``(N_p, N_r) = skewed_sizes(total, epsilon)``; the
     PINN on ``N_p`` rows of ``P_pool`` and ``N_r`` of ``D_pool``, KNODE on the same ``N_r``
-    rows; each trained until its held-out open-loop error at ``horizon_s`` has not improved by
-    1 % for ``patience`` chunks ("convergence"; or ``max_iter``). Returns a DataFrame (epsilon,
-    N_p, N_r, model, seconds, iterations, held-out error [px], best held-out error [px])."""
+    rows; each trained to convergence: until its *training* loss has not fallen by 1 % for
+    ``patience`` chunks (or ``max_iter``). The held-out open-loop error at ``horizon_s`` of the
+    result is recorded beside the time. Returns a DataFrame (epsilon, N_p, N_r, model,
+    seconds, iterations, held-out error [px])."""
     import pandas as pd
     from tqdm.auto import tqdm
 
@@ -105,12 +110,12 @@ def training_time_sweep(P_pool, D_pool, H, epsilons=TABLE_III_PAPER["epsilon"],
         for name, model, kw in (("PINN", PINN(pinn), {"physics": P}),
                                 ("KNODE", KNODE(knode), {})):
             t0 = time.perf_counter()
-            model.fit(D, heldout=metric, progress=False, **kw)
-            h = model.history
+            model.fit(D, progress=False, **kw)
+            seconds = time.perf_counter() - t0
             rows.append({"epsilon": eps, "N_p": N_p if name == "PINN" else 0, "N_r": N_r,
-                         "model": name, "seconds": time.perf_counter() - t0,
-                         "iterations": h.iteration[-1], "heldout [px]": h.heldout[-1],
-                         "best heldout [px]": float(np.nanmin(h.heldout))})
+                         "model": name, "seconds": seconds,
+                         "iterations": model.history.iteration[-1],
+                         "heldout [px]": metric(model)})
     return pd.DataFrame(rows)
 
 

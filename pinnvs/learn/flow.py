@@ -81,8 +81,10 @@ class PINNConfig(_ConfigIO):
         threads: torch CPU threads during training.
         final_scale: the last layer's initial weights are scaled by it (a small start).
         rate_floor: floor of the per-component rate scale [state/s].
-        patience, min_delta: stop once the held-out loss (when ``fit`` watches one) has not
-            improved by ``min_delta`` (relative) for ``patience`` chunks (None: never).
+        patience, min_delta: stop once the held-out loss (when ``fit`` watches one; else the
+            training loss) has not improved by ``min_delta`` (relative) for ``patience``
+            chunks (None: never).
+        restore_best: end with the weights of the best held-out check (early stopping).
     """
 
     hidden: tuple = (64, 64)
@@ -102,6 +104,7 @@ class PINNConfig(_ConfigIO):
     rate_floor: float = 1e-3
     patience: int | None = None
     min_delta: float = 0.01
+    restore_best: bool = False
 
     def __post_init__(self):
         if self.residual not in RESIDUALS:
@@ -280,7 +283,8 @@ class _FlowNet(LearnedModel):
                 history_size=cfg.history_size, tolerance_grad=cfg.tolerance_grad,
                 tolerance_change=cfg.tolerance_change, heldout_fn=heldout_fn,
                 target_heldout=target_heldout, patience=cfg.patience,
-                min_delta=cfg.min_delta, progress=progress, desc=self.name)
+                min_delta=cfg.min_delta, restore_best=cfg.restore_best, progress=progress,
+                desc=self.name)
         finally:
             torch.set_num_threads(threads)
         self.layers = layers_to_numpy(layers)

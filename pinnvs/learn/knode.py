@@ -52,6 +52,7 @@ class KNODEConfig(_ConfigIO):
     rate_floor: float = 1e-3
     patience: int | None = None
     min_delta: float = 0.01
+    restore_best: bool = False
 
     def __post_init__(self):
         if self.rk4_steps_per_s <= 0:
@@ -157,7 +158,8 @@ class KNODE(LearnedModel):
                 history_size=cfg.history_size, tolerance_grad=cfg.tolerance_grad,
                 tolerance_change=cfg.tolerance_change, heldout_fn=heldout_fn,
                 target_heldout=target_heldout, patience=cfg.patience,
-                min_delta=cfg.min_delta, progress=progress, desc=self.name)
+                min_delta=cfg.min_delta, restore_best=cfg.restore_best, progress=progress,
+                desc=self.name)
         finally:
             torch.set_num_threads(threads)
         self.layers = layers_to_numpy(layers)

@@ -150,20 +150,25 @@ def mlp_forward_tangent(layers, x, dx):
 def mlp_jacobian(layers, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Batched output and Jacobian in closed form from the weights (NumPy).
 
+    Reverse order through the layers, ``J = W_L D_(L-1) W_(L-1) ... D_1 W_1`` with
+    ``D_l = diag(1 - h_l^2)``: each step one matrix product over the whole batch.
+
     Args:
         layers: NumPy layers; x: ``(N, n_in)``.
     Returns:
         ``y (N, n_out)`` and ``J (N, n_out, n_in) = dy/dx``.
     """
     x = np.atleast_2d(np.asarray(x, dtype=float))
-    h = x
-    J = None                                 # (N, width, n_in); None = identity
+    N = x.shape[0]
+    h, slopes = x, []
     for i, (W, b) in enumerate(layers):
-        a = h @ W.T + b
-        J = np.broadcast_to(W, (x.shape[0],) + W.shape) if J is None else W @ J
+        h = h @ W.T + b
         if i < len(layers) - 1:
-            h = np.tanh(a)
-            J = (1.0 - h * h)[:, :, None] * J
-        else:
-            h = a
-    return h, np.array(J)
+            h = np.tanh(h)
+            slopes.append(1.0 - h * h)              # (N, width)
+    W_last = layers[-1][0]
+    n_out = W_last.shape[0]
+    G = np.broadcast_to(W_last, (N,) + W_last.shape)  # (N, n_out, width)
+    for (W, _), D in zip(reversed(layers[:-1]), reversed(slopes)):
+        G = ((G * D[:, None, :]).reshape(N * n_out, -1) @ W).reshape(N, n_out, W.shape[1])
+    return h, np.array(G)

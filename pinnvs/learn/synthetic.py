@@ -165,7 +165,7 @@ def transition_set(n_flights: int, steps: int, seed: int = 0, T_s: float = 0.02,
     lay = StateLayout(n_points)
     eta0 = sample_states(n_flights, rng, env, n_points)
     u0 = sample_inputs(n_flights, rng, env)
-    amp = sample_inputs(n_flights, rng, env) - u0.mean(axis=0) * np.array([1, 0, 0, 0, 0, 0])
+    amp = sample_inputs(n_flights, rng, env)
     amp[:, 0] = TABLE_I.mass_kg * TABLE_I.g_mps2 * rng.uniform(-0.05, 0.05, n_flights)
     w = 2 * np.pi / rng.uniform(2.0, 4.0, n_flights)
     rhs = lambda x, uu: truth_rate(x, uu, drag, model, n_points)  # noqa: E731

@@ -10,8 +10,12 @@ the history recorded and the stopping rules checked:
 * the held-out loss at or below ``target_heldout`` (the benchmark's "time to a fixed held-out
   loss");
 * L-BFGS stopped making progress (its own ``tolerance_grad`` / ``tolerance_change``);
-* with ``patience``: the held-out loss has not fallen below ``(1 - min_delta)`` times its best
-  for ``patience`` chunks in a row ("converged": the rule of the training-time tables).
+* with ``patience``: the monitored loss (the held-out loss where there is one, else the
+  training loss) has not fallen below ``(1 - min_delta)`` times its best for ``patience``
+  chunks in a row ("converged").
+
+With ``restore_best`` (and a held-out loss) the weights of the best held-out check are put back
+at the end: early stopping on a validation set.
 """
 from __future__ import annotations
 
@@ -56,7 +60,7 @@ def lbfgs_fit(params: list, loss_fn: Callable[[], tuple], *, max_iter: int, chun
               history_size: int = 50, tolerance_grad: float = 1e-10,
               tolerance_change: float = 1e-14, heldout_fn: Callable[[], float] | None = None,
               target_heldout: float | None = None, patience: int | None = None,
-              min_delta: float = 0.01, progress: bool = True,
+              min_delta: float = 0.01, restore_best: bool = False, progress: bool = True,
               desc: str = "L-BFGS") -> TrainHistory:
     """Minimise ``loss_fn()`` over ``params`` by full-batch L-BFGS (strong Wolfe).
 
@@ -68,7 +72,8 @@ def lbfgs_fit(params: list, loss_fn: Callable[[], tuple], *, max_iter: int, chun
         heldout_fn: ``() -> float``, the held-out loss (no gradient), or None.
         target_heldout: stop once the held-out loss is at or below it.
         patience, min_delta: stop after ``patience`` chunks without a relative improvement of
-            ``min_delta`` of the best held-out loss (needs ``heldout_fn``).
+            ``min_delta`` of the best monitored loss (held-out if given, else training).
+        restore_best: end with the weights of the best held-out check.
     """
     import torch
     from tqdm.auto import tqdm
@@ -91,6 +96,7 @@ def lbfgs_fit(params: list, loss_fn: Callable[[], tuple], *, max_iter: int, chun
     t0 = time.perf_counter()
     done = 0
     best, stale = float("inf"), 0
+    best_ho, best_params = float("inf"), None
     bar = tqdm(total=max_iter, desc=desc, disable=not progress, leave=False)
     try:
         while True:
@@ -115,13 +121,18 @@ def lbfgs_fit(params: list, loss_fn: Callable[[], tuple], *, max_iter: int, chun
             if target_heldout is not None and ho <= target_heldout:
                 hist.stopped = "target held-out loss reached"
                 break
-            if patience is not None and np.isfinite(ho):
-                if ho < (1.0 - min_delta) * best:
-                    best, stale = ho, 0
+            if restore_best and np.isfinite(ho) and ho < best_ho:
+                best_ho = ho
+                best_params = [p.detach().clone() for p in params]
+            watched = ho if heldout_fn is not None else last["loss"]
+            if patience is not None and np.isfinite(watched):
+                if watched < (1.0 - min_delta) * best:
+                    best, stale = watched, 0
                 else:
-                    best, stale = min(best, ho), stale + 1
+                    best, stale = min(best, watched), stale + 1
                 if stale >= patience:
-                    hist.stopped = f"held-out loss flat for {patience} chunks"
+                    which = "held-out" if heldout_fn is not None else "training"
+                    hist.stopped = f"{which} loss flat for {patience} chunks"
                     break
             if done >= max_iter:
                 hist.stopped = "max_iter"
@@ -132,4 +143,9 @@ def lbfgs_fit(params: list, loss_fn: Callable[[], tuple], *, max_iter: int, chun
     finally:
         bar.close()
     hist.seconds_total = time.perf_counter() - t0
+    if best_params is not None:
+        with torch.no_grad():
+            for p, b in zip(params, best_params):
+                p.copy_(b)
+        hist.stopped += f"; weights of the best held-out check ({best_ho:.4g}) restored"
     return hist
