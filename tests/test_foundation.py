@@ -95,6 +95,9 @@ def test_book_config_builds_offline_with_math_and_a_plot(tmp_path):
     book = tmp_path / "book"
     book.mkdir()
     shutil.copy(ROOT / "book" / "_config.yml", book / "_config.yml")
+    # what the config names beside it: the local Sphinx extension and the bibliography
+    shutil.copytree(ROOT / "book" / "_ext", book / "_ext")
+    shutil.copy(ROOT / "book" / "references.bib", book / "references.bib")
     (book / "_toc.yml").write_text("format: jb-book\nroot: intro\nchapters:\n  - file: demo\n")
     (book / "intro.md").write_text("# Intro\n\nMath $e^{i\\pi} = -1$.\n")
     (book / "demo.md").write_text(DEMO_NOTEBOOK)
