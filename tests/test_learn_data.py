@@ -199,3 +199,11 @@ def test_flight_logs_are_cached_beside_D(D, cache_dir):
     spec, log = logs[0]
     assert spec.trajectory == "lemniscate" and spec.radius_m == 1.0 and spec.speed_mps == 0.5
     assert log.meta["effects"] == "hidden" and not hasattr(log, "truth")
+
+
+def test_cached_arrays_are_writable(tmp_path):
+    cfg = PhysicsConfig(N_p=50, seed=4)
+    make_physics_set(cfg, cache_dir=tmp_path)
+    P = make_physics_set(cfg, cache_dir=tmp_path)        # from the cache
+    for a in (P.T_s, P.eta, P.u, P.group):
+        assert a.flags.writeable

@@ -118,7 +118,9 @@ def load_table(path: str | os.PathLike, expect: dict[str, Any] | None = None
             raise StaleCacheError(f"{path}: cached set has a different {k} "
                                   f"({str(header.get(k))[:60]!r} != {str(v)[:60]!r}); "
                                   f"it was made from another config or by other code")
-    cols = {name: table.column(name).to_numpy() for name in table.column_names}
+    # copies: Arrow's zero-copy views are read-only (torch warns on them, writes fail)
+    cols = {name: np.array(table.column(name).to_numpy(), copy=True)
+            for name in table.column_names}
     return cols, header
 
 

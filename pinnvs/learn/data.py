@@ -800,13 +800,15 @@ def _log_path(folder: Path, spec: FlightSpec) -> Path:
 
 def _build_transition_columns(config, plan, folder: Path | None, progress: bool
                               ) -> dict[str, np.ndarray]:
-    from tqdm.auto import tqdm
-
     from ..logs import save_log
 
     lay = StateLayout(config.n_points)
     parts = []
-    for spec in tqdm(plan, desc="flights of D", unit="flight", disable=not progress):
+    flights = plan
+    if progress:    # (imported only when shown: tqdm.auto warns in a kernel without widgets)
+        from tqdm.auto import tqdm
+        flights = tqdm(plan, desc="flights of D", unit="flight")
+    for spec in flights:
         log = fly_flight(spec, config)
         if folder is not None:
             save_log(log, _log_path(folder, spec))
