@@ -113,3 +113,19 @@ def test_tables_show_nothing_of_ours_without_runs(tmp_path):
     assert list(t2["paper [%]"]) == PRINTED["table2"]["pinn"] + PRINTED["table2"]["knode"]
     t7 = item_table("table7", store, quick=True)
     assert t7.iloc[0, 1] == "43 / —" and t7.shape == (5, 6)
+
+
+def test_training_plan_follows_the_skewness():
+    from pinnvs.experiments.models import training_plan
+    p = training_plan("pinn", epsilon=1 / 32, n_total=4000, gazebo_fraction=0.3, seed=2,
+                      quick=False)
+    assert (p["N_p"], p["N_r"]) == (3879, 121) and p["gazebo_fraction"] == 0.3
+    assert p["config"]["seed"] == 2
+    k = training_plan("knode", epsilon=1.0, n_total=4000, gazebo_fraction=0.1, seed=0,
+                      quick=True)
+    assert k["N_p"] == 0 and k["N_r"] == 2000            # KNODE trains on D only
+    assert training_plan("datadriven", epsilon=1.0, n_total=4000, gazebo_fraction=0.1,
+                         seed=0, quick=True)["config"]["use_physics"] is False
+    with pytest.raises(ValueError, match="unknown learned model"):
+        training_plan("resnet", epsilon=1.0, n_total=10, gazebo_fraction=0.1, seed=0,
+                      quick=True)

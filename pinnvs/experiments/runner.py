@@ -4,8 +4,11 @@
 
 1. **the model**: ``nominal`` needs nothing learned; a learned model (``pinn``, ``knode``,
    ``gp``, ``datadriven``) comes from ``pinnvs.learn.experiment_model(name, *, epsilon,
-   n_total, gazebo_fraction, seed, quick)``, which trains it on the data set the spec names
-   (or loads it from its own cache) and returns a :class:`pinnvs.learn.DiscreteModel`;
+   n_total, gazebo_fraction, seed, quick)`` where that exists (the learning side's own
+   settings for the results), else from :func:`pinnvs.experiments.models.experiment_model`
+   (the same signature, built on ``pinnvs.learn``'s classes and data sets): it trains the
+   model on the data set the spec names, or loads it, and returns a
+   :class:`pinnvs.learn.DiscreteModel`;
 2. **the controller**: ``pid`` is the image PID (:class:`pinnvs.control.pid.ImagePID`, it uses
    no model); ``nmpc`` comes from ``pinnvs.control.mpc.experiment_controller(model, *,
    altitude_m, quick)`` where that exists (the controller's own choice of settings for the
@@ -48,8 +51,10 @@ __all__ = ["NotAvailable", "Outcome", "availability", "resolve_model", "resolve_
            "fly_spec", "compute", "run_spec", "lookup", "LEARN_HOOK", "NMPC_HOOK",
            "NMPC_CLASS"]
 
-#: ``module:function`` a learned model comes from
+#: ``module:function`` a learned model comes from, if it exists (else
+#: :func:`pinnvs.experiments.models.experiment_model` on these classes of ``pinnvs.learn``)
 LEARN_HOOK = ("pinnvs.learn", "experiment_model")
+LEARN_CLASSES = {"pinn": "PINN", "knode": "KNODE", "gp": "GPModel", "datadriven": "DataDrivenNet"}
 #: ``module:function`` the NMPC comes from, if it exists ...
 NMPC_HOOK = ("pinnvs.control.mpc", "experiment_controller")
 #: ... else this class, with its defaults
@@ -78,8 +83,8 @@ def _hook(module: str, name: str, needed_for: str):
 def availability(spec: ExperimentSpec) -> str | None:
     """``None`` when ``spec`` can run in this build, else every reason it cannot ("; ")."""
     needs = []
-    if spec.model in LEARNED_MODELS:
-        needs.append((LEARN_HOOK, f"the {spec.model} model"))
+    if spec.model in LEARNED_MODELS and _optional(*LEARN_HOOK) is None:
+        needs.append((("pinnvs.learn", LEARN_CLASSES[spec.model]), f"the {spec.model} model"))
     if spec.controller == "nmpc":
         if _optional(*NMPC_HOOK) is None:
             needs.append((NMPC_CLASS, "the NMPC"))
@@ -100,7 +105,10 @@ def resolve_model(spec: ExperimentSpec):
         return None
     if spec.model == "nominal":
         return _hook("pinnvs.learn", "NominalADVSModel", needed_for="the nominal NMPC")()
-    fn = _hook(*LEARN_HOOK, needed_for=f"the {spec.model} model")
+    fn = _optional(*LEARN_HOOK)
+    if fn is None:
+        _hook("pinnvs.learn", LEARN_CLASSES[spec.model], needed_for=f"the {spec.model} model")
+        from .models import experiment_model as fn
     return fn(spec.model, epsilon=spec.epsilon, n_total=spec.n_total,
               gazebo_fraction=spec.gazebo_fraction, seed=spec.seed, quick=spec.quick)
 

@@ -6,7 +6,8 @@ store and those this build cannot run (:func:`~pinnvs.experiments.runner.availab
 in the report, not faked), and submits the rest to a Dask cluster: a
 :class:`distributed.LocalCluster` of 2 worker processes with 1 thread each by default, or the
 scheduler at a given address (``tcp://host:8786``) for a cluster whose workers see the same
-store folder. Each worker computes a spec (:func:`~pinnvs.experiments.runner.compute`) and
+store folder. Specs that share a learned model wait for one training task (the model is
+saved by the training worker and loaded by the flights). Each worker computes a spec (:func:`~pinnvs.experiments.runner.compute`) and
 writes its entry itself (atomically); the client only counts. A killed sweep (Ctrl-C, a lost
 machine) therefore loses at most the flights in progress: run it again and only what is
 missing is computed. A tqdm bar counts completed specs.
@@ -82,8 +83,29 @@ def plan(specs: Iterable[ExperimentSpec], store: ResultStore
     return todo, cached, skipped
 
 
-def _compute_and_store(spec: ExperimentSpec, root: str, code: str) -> tuple[str, float]:
-    """On a worker: compute one spec and write its entry; returns (worker id, seconds)."""
+def _model_key(spec: ExperimentSpec):
+    """What decides a spec's learned model (``None``: no learned model): specs that share it
+    share one training task."""
+    if spec.model == "nominal":
+        return None
+    return (spec.model, spec.epsilon, spec.n_total, spec.gazebo_fraction, spec.seed,
+            spec.quick)
+
+
+def _train(spec: ExperimentSpec) -> str:
+    """On a worker: train (or load) the spec's model, so that the flights using it load it."""
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from .runner import resolve_model
+    resolve_model(spec)
+    return spec.model
+
+
+def _compute_and_store(spec: ExperimentSpec, root: str, code: str, trained=None
+                       ) -> tuple[str, float]:
+    """On a worker: compute one spec and write its entry; returns (worker id, seconds).
+    ``trained``: the training task this flight waits for (its model is then on disk)."""
     import os
     import socket
 
@@ -154,7 +176,14 @@ def run_sweep(specs: Iterable[ExperimentSpec], store: ResultStore | None = None,
         else:
             client = Client(scheduler)
         root = str(store.root.resolve())
-        futures = {client.submit(_compute_and_store, s, root, store.code, pure=False,
+        training = {}
+        for s in todo:           # one training task per distinct learned model
+            k = _model_key(s)
+            if k is not None and k not in training:
+                training[k] = client.submit(_train, s, pure=False,
+                                            key=f"pinnvs-train-{len(training)}-{s.key()[:12]}")
+        futures = {client.submit(_compute_and_store, s, root, store.code,
+                                 training.get(_model_key(s)), pure=False,
                                  key=f"pinnvs-{s.key(store.code)[:16]}-{i}"): s
                    for i, s in enumerate(todo)}
         if progress:

@@ -1,0 +1,91 @@
+"""The learned model a spec names, trained on the data sets it describes (or loaded).
+
+:func:`experiment_model` is what the runner calls for ``pinn``, ``knode``, ``gp`` and
+``datadriven`` when ``pinnvs.learn`` does not define its own ``experiment_model`` (which then
+takes precedence: the learning side's own choice of settings for the results). It builds, with
+the classes and data sets of :mod:`pinnvs.learn`:
+
+* ``(N_p, N_r) = skewed_sizes(n_total, epsilon)`` (Section VI-C's skewness);
+* P: :func:`pinnvs.learn.data.make_physics_set` with ``N_p`` points (cached by ``pinnvs.learn``);
+* D: the pool of :func:`pinnvs.learn.data.make_transition_set` (cached), of which ``N_r`` rows
+  with the spec's Gazebo share (:meth:`~pinnvs.learn.data.TransitionSet.subset`); where the
+  pool is smaller (quick mode) all it holds;
+* the model with its default configuration (quick mode: smaller networks, fewer iterations),
+  seeded by the spec's seed, trained and saved under the store's ``models/`` folder, keyed by
+  the same code hash as the results; a later call loads it.
+
+Our reading of "N_p + N_r = 4000" for the data-driven network of [24], which has no physics
+loss: it is trained on the same ``N_r`` rows of D as the PINN (Fig. 7's factor K then scales
+its ``N_r``); the physics points have no labels it could use.
+
+What a model is trained on never includes the flight it is judged on: D's flights are
+``pinnvs.learn``'s own (its seeds), the judged flight is the spec's.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+__all__ = ["experiment_model", "training_plan"]
+
+
+def training_plan(name: str, *, epsilon: float, n_total: int, gazebo_fraction: float,
+                  seed: int, quick: bool) -> dict:
+    """The configurations :func:`experiment_model` uses (a dict, also its cache key)."""
+    from ..learn.data import skewed_sizes
+
+    n_p, n_r = skewed_sizes(int(n_total), float(epsilon))
+    small = dict(hidden=(32, 32), max_iter=150) if quick else {}
+    nets = {"pinn": small, "datadriven": {**small, "use_physics": False}, "knode": small,
+            "gp": dict(n_inducing=100, train_iter=50) if quick else {}}
+    if name not in nets:
+        raise ValueError(f"unknown learned model '{name}'; one of {', '.join(nets)}")
+    return {"model": name, "N_p": n_p if name in ("pinn",) else 0, "N_r": n_r,
+            "gazebo_fraction": float(gazebo_fraction), "seed": int(seed), "quick": bool(quick),
+            "config": {**nets[name], "seed": int(seed)},
+            "D": dict(n_flights_per_source=2, n_held_out_per_source=1, duration_s=5.0)
+            if quick else dict(n_flights_per_source=8, n_held_out_per_source=2,
+                               duration_s=20.0)}
+
+
+def _models_dir() -> Path:
+    from .store import default_store_root
+    return default_store_root() / "models"
+
+
+def experiment_model(name: str, *, epsilon: float, n_total: int, gazebo_fraction: float,
+                     seed: int, quick: bool):
+    """The ``name`` model trained on ``N_p + N_r = n_total`` points at skewness ``epsilon``
+    with a Gazebo share ``gazebo_fraction`` of D (see the module docstring)."""
+    from .. import learn
+    from ..learn.data import (PhysicsConfig, TransitionConfig, make_physics_set,
+                              make_transition_set)
+    from .spec import code_hash
+
+    plan = training_plan(name, epsilon=epsilon, n_total=n_total,
+                         gazebo_fraction=gazebo_fraction, seed=seed, quick=quick)
+    classes = {"pinn": (learn.PINN, learn.PINNConfig), "datadriven": (learn.DataDrivenNet,
+                                                                      learn.PINNConfig),
+               "knode": (learn.KNODE, learn.KNODEConfig), "gp": (learn.GPModel,
+                                                                 learn.GPConfig)}
+    cls, cfg_cls = classes[name]
+    key = hashlib.sha256((json.dumps(plan, sort_keys=True) + code_hash()).encode()).hexdigest()
+    path = _models_dir() / f"{name}-{key[:24]}.npz"
+    if path.exists():
+        return cls.load(path)
+    D_pool = make_transition_set(TransitionConfig(**plan["D"]), progress=False)
+    n_r = min(plan["N_r"], len(D_pool))
+    try:
+        D = D_pool.subset(n_r, seed=seed, gazebo_fraction=gazebo_fraction)
+    except ValueError:     # a small pool cannot give that Gazebo share of n_r rows
+        D = D_pool.subset(n_r, seed=seed, gazebo_fraction="pool")
+    model = cls(cfg_cls(**plan["config"]))
+    if plan["N_p"]:
+        P = make_physics_set(PhysicsConfig(N_p=plan["N_p"]))
+        model.fit(D, physics=P, progress=False)
+    else:
+        model.fit(D, progress=False)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    model.save(path)
+    return model
