@@ -104,12 +104,17 @@ class LevelCamera:
 
     Args:
         n_points: points used (the marker's first n corners); f_px: focal length [px];
-        max_frame_gap_s: the longest gap between two frames that still gives a rate [s].
+        max_frame_gap_s: the longest gap between two frames that still gives a rate [s];
+        rate_filter_tau_s: time constant of a first-order filter on the rate [s] (0: the
+            plain difference), as in :class:`pinnvs.measured.ADVSStateEstimator`.
     """
 
     def __init__(self, n_points: int, f_px: float, max_frame_gap_s: float = 0.1,
-                 history_s: float = 0.5, rate_hz: float = 50.0):
+                 history_s: float = 0.5, rate_hz: float = 50.0, rate_filter_tau_s: float = 0.0):
+        if not rate_filter_tau_s >= 0:
+            raise ValueError(f"rate_filter_tau_s [s] must be >= 0, got {rate_filter_tau_s!r}")
         self.n, self.f_px, self.max_gap = int(n_points), float(f_px), float(max_frame_gap_s)
+        self.tau = float(rate_filter_tau_s)
         self._maxlen = int(history_s * rate_hz) + 2
         self.reset()
 
@@ -141,7 +146,10 @@ class LevelCamera:
                 r = None
             dt = math.nan if self._image_t is None else image_t - self._image_t
             if r is not None and self.r is not None and 0.0 < dt <= self.max_gap:
-                self.r_dot = (r - self.r) / dt
+                d = (r - self.r) / dt
+                if self.tau > 0.0 and self.r_dot is not None:
+                    d = self.r_dot + (1.0 - math.exp(-dt / self.tau)) * (d - self.r_dot)
+                self.r_dot = d
             else:
                 self.r_dot = None
             self.r = r
@@ -163,7 +171,9 @@ class NMPCController(Controller):
         problem_kw: keywords of :class:`~.problem.MPCProblem` (weighting, Q, R, m, ...).
         tilt_max_rad: tilt limit of the attitude setpoint [rad].
         derivatives: the RTI's model-derivative backend (``"auto"``, ``"compiled"``,
-            ``"casadi"``).
+            ``"casadi"``, ``"model"``).
+        rate_filter_tau_s: filter on the level camera's pixel rate [s] (:class:`LevelCamera`;
+            0, the default, for the projected camera; noisier detected corners may want some).
         rate_hz: outer-loop rate [Hz]; the step ``T_s`` is its inverse.
     """
 
@@ -172,7 +182,8 @@ class NMPCController(Controller):
     def __init__(self, model: DiscreteModel | None = None, solver="rti", N: int = 25,
                  horizon=None, altitude_m: float = 4.0, h_des_m: float | None = None,
                  problem_kw: dict | None = None, tilt_max_rad: float = TILT_MAX_RAD,
-                 derivatives: str = "auto", rate_hz: float = 50.0):
+                 derivatives: str = "auto", rate_hz: float = 50.0,
+                 rate_filter_tau_s: float = 0.0):
         self.model = model if model is not None else NominalADVSModel("paper")
         self.rate_hz = float(rate_hz)
         self.problem = MPCProblem(self.model, T_s=1.0 / self.rate_hz, N=N, **(problem_kw or {}))
@@ -194,7 +205,7 @@ class NMPCController(Controller):
         self.estimator = ADVSStateEstimator(self.model.layout.n_points,
                                             params=self.problem.params)
         self.level = LevelCamera(self.model.layout.n_points, self.problem.params.camera.f_px,
-                                 rate_hz=self.rate_hz)
+                                 rate_hz=self.rate_hz, rate_filter_tau_s=rate_filter_tau_s)
         self.pid = ImagePID(altitude_m=altitude_m, rate_hz=self.rate_hz)
         self.reset()
 
