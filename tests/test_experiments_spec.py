@@ -91,14 +91,22 @@ def test_a_failed_write_keeps_the_old_entry(tmp_path, monkeypatch):
     assert not list(tmp_path.rglob("*.tmp"))          # the temporary file is cleaned up
 
 
-def test_missing_parts_are_named_not_faked():
+def test_missing_parts_are_named_not_faked(monkeypatch):
+    # a build without the NMPC module and without a learned model class: each is named
+    from pinnvs.experiments import runner
+    monkeypatch.setattr(runner, "NMPC_HOOK",
+                        ("pinnvs.control.no_such_mpc", "experiment_controller"))
+    monkeypatch.setattr(runner, "NMPC_CLASS", ("pinnvs.control.no_such_mpc", "NMPCController"))
+    monkeypatch.setattr(runner, "LEARN_HOOK", ("pinnvs.learn", "no_such_function"))
+    monkeypatch.setattr(runner, "LEARN_CLASSES", {**runner.LEARN_CLASSES, "pinn": "NoSuchNet"})
     spec = ExperimentSpec(controller="nmpc", model="pinn", reference="nmpc", **TINY)
     reason = availability(spec)
-    if reason is None:
-        pytest.skip("the learned models have landed")
-    assert "pinnvs.learn" in reason or "pinnvs.control.mpc" in reason
-    with pytest.raises(NotAvailable, match="pinnvs"):
-        resolve_model(spec) if "pinnvs.learn" in reason else compute(spec)
+    assert "pinnvs.learn.NoSuchNet()" in reason and "module pinnvs.control.no_such_mpc" in reason
+    with pytest.raises(NotAvailable, match="NoSuchNet"):
+        resolve_model(spec)
+    with pytest.raises(NotAvailable, match="no_such_mpc"):
+        compute(spec.replace(model="nominal"))
+    assert availability(ExperimentSpec(**TINY)) is None          # the PID needs neither
 
 
 def test_pid_flight_is_cached_and_its_percent_is_against_its_reference(tmp_path):
