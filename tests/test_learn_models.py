@@ -334,3 +334,51 @@ def test_skewness_and_sizes_are_checked():
     with pytest.raises(ValueError):
         data.skewed_sizes(0, 1.0)
     assert data.skewed_sizes(4000, 1.0) == (2000, 2000)
+
+
+# --- the training loop -------------------------------------------------------------------------
+def test_lbfgs_minimises_a_quadratic_and_restores_the_best_heldout_weights():
+    from pinnvs.learn.train import lbfgs_fit
+
+    A = torch.tensor([[3.0, 1.0], [1.0, 2.0]], dtype=torch.float64)
+    b = torch.tensor([1.0, -1.0], dtype=torch.float64)
+    x = torch.zeros(2, dtype=torch.float64, requires_grad=True)
+    x_star = torch.linalg.solve(A, b)
+
+    def loss_fn():
+        loss = 0.5 * x @ A @ x - b @ x
+        return loss, {"q": float(loss.detach())}
+
+    h = lbfgs_fit([x], loss_fn, max_iter=50, chunk=5, progress=False)
+    torch.testing.assert_close(x.detach(), x_star, atol=1e-8, rtol=0)
+    assert h.stopped.startswith("converged") and h.iteration[-1] < 50
+    # a held-out loss that prefers the start: the start's weights come back
+    y = torch.zeros(2, dtype=torch.float64, requires_grad=True)
+
+    def loss_y():
+        loss = 0.5 * y @ A @ y - b @ y
+        return loss, {}
+
+    h = lbfgs_fit([y], loss_y, max_iter=40, chunk=1, progress=False,
+                  heldout_fn=lambda: float(torch.linalg.norm(y.detach() - 0.1 * x_star)),
+                  patience=3, restore_best=True)
+    assert "restored" in h.stopped
+    best = int(np.argmin(h.heldout))
+    assert h.heldout[best] == min(h.heldout)
+    assert float(torch.linalg.norm(y.detach() - 0.1 * x_star)) == pytest.approx(h.heldout[best])
+
+
+def test_paper_additive_f_p_enters_the_physics_target_as_written():
+    """Eq. 16's f_p: one sample a point and component, added to f_N in the target."""
+    from pinnvs.learn.flow import _physics_rate_numpy
+
+    P = physics_set(50, seed=9, f_p_std=1.0)
+    P0 = replace(P, f_p=None)
+    np.testing.assert_allclose(_physics_rate_numpy(P) - _physics_rate_numpy(P0), P.f_p,
+                               rtol=0, atol=1e-9)
+    np.testing.assert_allclose(_physics_rate_numpy(P0), truth_rate(P.eta, P.u, None),
+                               rtol=1e-12, atol=1e-9)
+    m = PINN(PINNConfig(hidden=(8,), max_iter=3, chunk=3)).fit(None, physics=P, progress=False)
+    m0 = PINN(PINNConfig(hidden=(8,), max_iter=3, chunk=3)).fit(None, physics=P0,
+                                                               progress=False)
+    assert m.history.parts[0]["physics"] != m0.history.parts[0]["physics"]

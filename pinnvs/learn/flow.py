@@ -301,7 +301,7 @@ class _FlowNet(LearnedModel):
 
         cfg = self.config
         inv_s = torch.as_tensor(1.0 / self.out.scale, dtype=dtype)
-        tens = lambda a: torch.as_tensor(np.asarray(a, dtype=float), dtype=dtype)  # noqa: E731
+        tens = lambda a: torch.tensor(np.asarray(a, dtype=float), dtype=dtype)  # noqa: E731
         if D is not None:
             TD, eD, uD, yD = tens(D.T_s), tens(D.eta), tens(D.u), tens(D.eta_next)
         if P is not None:

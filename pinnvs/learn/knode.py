@@ -125,7 +125,7 @@ class KNODE(LearnedModel):
             sizes = (nx + self.n_inputs,) + tuple(int(h) for h in cfg.hidden) + (nx,)
             layers = init_layers(sizes, cfg.seed, dtype, cfg.final_scale)
             params = [p for wb in layers for p in wb]
-            tens = lambda a: torch.as_tensor(np.asarray(a, float), dtype=dtype)  # noqa: E731
+            tens = lambda a: torch.tensor(np.asarray(a, float), dtype=dtype)  # noqa: E731
             eD, uD, yD = tens(data.eta), tens(data.u), tens(data.eta_next)
             inv_s = tens(1.0 / self.out.scale)
             by_T = [(float(t), torch.as_tensor(np.flatnonzero(T_s == t))) for t in np.unique(T_s)]
