@@ -71,9 +71,9 @@ def test_rotor_speed_lag_and_saturation_right_finding_or_honest_unexplained(satu
     _in_bounds(d)
     sig = [f.name for f in d.significant]
     assert "ground_effect" not in sig and "thrust_scale" not in sig, d.table()
-    if d.verdict.verdict == "explained":
-        assert sig == ["motor_lag"], d.table()
-        assert d.finding("motor_lag").params["tau_s"] == pytest.approx(0.03, rel=0.35)
+    if d.verdict.verdict == "explained":       # the right finding: the rotor-speed lag flown
+        assert sig == ["motor_speed_lag"], d.table()
+        assert d.finding("motor_speed_lag").params["tau_s"] == pytest.approx(0.03, rel=0.15)
     else:
         assert d.verdict.unexplained or any(f.status in ("out of bounds", "cancels")
                                             for f in d.findings)
@@ -185,3 +185,38 @@ def test_json_has_the_verdict(tmp_path, saturating):
                                          "not explained by the catalog")
     assert set(res["verdict"]["channels"]) <= set(res["error_before"])
     assert res["input"]["log_sha256"] and res["commands"]["treatment"]
+
+
+def test_rotor_speed_lag_chosen_by_the_data_on_large_swings():
+    """Rotor-speed swings of ~+-35 %: the rotor-speed form (thrust ~ w^2) explains clearly
+    more than the thrust-domain lag and is kept in its place, with the flown time constant;
+    the rotational error reaches its floor."""
+    hf = doublet_flight(amplitude_m=1.0)
+    d = diagnose(hf.log)
+    _in_bounds(d)
+    assert [f.name for f in d.significant] == ["motor_speed_lag"], d.table()
+    assert d.finding("motor_speed_lag").params["tau_s"] == pytest.approx(0.03, rel=0.15)
+    assert "kept in its place" in d.finding("motor_lag").message
+    rot = d.verdict.channels["rotational"]
+    assert rot["explained"], d.verdict.text()
+
+
+def test_rotor_speed_lag_regressor_is_the_thrust_lag_for_small_signals():
+    """Tiny swings about hover: the two lags' regressors agree (a second implementation: the
+    thrust-domain recursion, ``lagged_mean_command``), so the diagnosis keeps the simpler
+    thrust lag and says the data cannot tell them apart."""
+    n = 400
+    rng = np.random.default_rng(0)
+    T = 14.7 * (1 + 0.01 * np.sin(np.arange(n) * 0.3)) + 0.01 * rng.normal(size=n)
+    M = 0.002 * rng.normal(size=(n, 3))
+    sig = Signals(t=np.arange(n) * 0.02, dt=np.full(n, 0.02), p_world=np.zeros((n, 3)),
+                  v_world=np.zeros((n, 3)), R_wb=np.tile(np.eye(3), (n, 1, 1)),
+                  w_body=np.zeros((n, 3)), thrust_N=T, moments_body=M,
+                  thrust_rate=np.zeros(n), moments_rate=np.zeros((n, 3)),
+                  height_m=np.full(n, 3.0), mass_kg=1.5,
+                  inertia_kgm2=np.array([0.015, 0.015, 0.03]), g=9.8)
+    a = MotorLag.regressors(sig, tau_s=0.04)["produced_minus_commanded"]
+    b = MotorSpeedLag.regressors(sig, tau_s=0.04)["produced_minus_commanded"]
+    for ch in ("accel_world", "alpha_body"):
+        scale = np.abs(a[ch]).max()
+        assert np.max(np.abs(a[ch] - b[ch])) < 0.02 * scale, ch

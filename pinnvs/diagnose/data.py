@@ -300,6 +300,24 @@ def _channel_floors(src: dict[str, np.ndarray], dt_s: float, window: int
             for c, f in out.items()}
 
 
+def mask_unachievable(src: dict[str, np.ndarray], commands) -> dict[str, np.ndarray]:
+    """The translational and rotational noise series with the rows of unachievable commands
+    (:attr:`LogData.commands`, with their settling time) set to NaN: the second differences
+    that span them are left out of the floors (a saturation transient is no noise)."""
+    if commands is None or not commands.excluded.any():
+        return src
+    out = dict(src)
+    bad = np.zeros(len(commands.excluded) + 1, dtype=bool)
+    bad[:-1] |= commands.excluded
+    bad[1:] |= commands.excluded
+    for c in ("accel_world", "alpha_body"):
+        if c in out:
+            x = np.array(out[c], dtype=float, copy=True)
+            x[bad[:len(x)]] = np.nan
+            out[c] = x
+    return out
+
+
 def _residual_noise_src(ld: LogData, model) -> dict[str, np.ndarray]:
     """The noise series of ``model``'s residual (see :class:`LogData.noise_src`): the
     translational and rotational :func:`integrated_residual`, the marker-centre pixel and the
@@ -311,7 +329,7 @@ def _residual_noise_src(ld: LogData, model) -> dict[str, np.ndarray]:
         out["pixel"] = ld.meas["pixel"] - pred["pixel"]
     if "pixel_accel" in ld.meas and "pixel_accel" in pred:
         out["pixel_accel_residual"] = ld.meas["pixel_accel"] - pred["pixel_accel"]
-    return out
+    return mask_unachievable(out, ld.commands)
 
 
 def heldout_floor(ld: LogData, split: int, models=()) -> dict[str, np.ndarray]:
@@ -460,6 +478,7 @@ def prepare(log: FlightLog, smooth_s: float = 0.4, model=None) -> LogData:
         yaw_moment_coeff_m=vehicle.yaw_moment_coeff_m)
     from .achievable import check_commands
     commands = check_commands(sig, meta, window)
+    sig.max_rotor_thrust_N = commands.f_max_N
     meas = {"accel_world": np.diff(v, axis=0) / dt[:, None],
             "alpha_body": np.diff(w, axis=0) / dt[:, None]}
     sigma, floor, noise_src = {}, {}, {}
@@ -516,8 +535,10 @@ def prepare(log: FlightLog, smooth_s: float = 0.4, model=None) -> LogData:
         from .models import NominalModel
         model = NominalModel()
     pred = model.predict(sig)
+    noise_src.update(mask_unachievable(
+        {c: integrated_residual(meas[c], pred[c], dt) for c in ("accel_world", "alpha_body")},
+        commands))
     for c in ("accel_world", "alpha_body"):
-        noise_src[c] = integrated_residual(meas[c], pred[c], dt)
         sigma[c] = robust_noise_sigma(noise_src[c])
         # exact noise gain of difference / dt followed by Savitzky-Golay smoothing
         floor[c] = smoothed_rate_floor(noise_src[c], dt_med, window)

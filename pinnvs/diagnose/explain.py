@@ -265,6 +265,10 @@ class _Design:
     make: dict = field(default_factory=dict)   # effect -> value -> (column, noise column)
 
 
+#: a selected effect -> its alternative form, tried in its place after the selection and
+#: kept when the data prefer it (the thrust-domain motor lag's rotor-speed form)
+ALTERNATIVES = {"motor_lag": "motor_speed_lag"}
+
 #: candidate values of a profile parameter on its range (log-spaced), before refinement
 PROFILE_GRID = 40
 #: an effect is selected only if it acts in, and lowers the cross-validated error of, at
@@ -646,6 +650,14 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
     unavailable = {n: why for n in names_all if (why := _available(REGISTRY[n], ld))}
     names = [n for n in names_all if n not in unavailable]
     D = design(ld, base, names)
+    # the rotor-speed lag (thrust ~ w^2): not a forward candidate, but the alternative tried
+    # in place of a thrust-domain motor lag once that is found (see ALTERNATIVES)
+    for first_nm, alt in ALTERNATIVES.items():
+        if first_nm in names and alt not in names_all:
+            Da = design(ld, base, [alt])
+            for attr in ("X", "terms", "touched", "noise", "grid", "make", "value", "offset"):
+                if alt in getattr(Da, attr):
+                    getattr(D, attr)[alt] = getattr(Da, attr)[alt]
     n = len(ld)
     split = int(round(fit_fraction * n))
     gap = ld.window
@@ -756,6 +768,34 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
     for nm in selected:
         if nm in D.grid:
             _profile(D, nm, selected, train, blocks)
+    # the alternative form of a selected effect (a rotor-speed lag for a thrust lag): kept in
+    # its place when it explains clearly more (min_share of the residual) across the flight
+    notes: dict[str, str] = {}
+    for first_nm, alt in ALTERNATIVES.items():
+        if first_nm not in selected or alt not in D.X:
+            continue
+        here = _cv_sse(D, selected, train, blocks)
+        swapped = [alt if x == first_nm else x for x in selected]
+        there = _profile(D, alt, swapped, train, blocks)
+        better = (here - there) / sst_cv
+        label = "a rotor-speed lag (thrust ~ w^2)"
+        if better > min_share:
+            selected = swapped
+            gains[alt] = gains.pop(first_nm) + (here - there)
+            rivals[alt] = rivals.pop(first_nm, [])
+            names.append(alt)
+            unvalidated[first_nm] = ("not significant", (
+                f"{label} explains {100 * better:.1f} % more of the residual (cross-validated) "
+                f"and is kept in its place"))
+            notes[alt] = (f"chosen over the thrust-domain motor_lag, which explains "
+                          f"{100 * better:.1f} % less of the residual (cross-validated)")
+        else:
+            notes[first_nm] = (
+                f"{label} with tau_s = {D.value[alt]:.3g} s explains "
+                + (f"{100 * -better:.1f} % less" if better < -min_share else "as much")
+                + " of the residual (cross-validated): "
+                + ("the thrust-domain lag is kept" if better < -min_share else
+                   "at these amplitudes the data do not tell the two apart"))
 
     # ---- undetermined terms -----------------------------------------------------------------
     # a term of a selected effect (linear drag's k_z in level flight) that a typical magnitude
@@ -916,6 +956,8 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
                 f"undetermined on this flight: {', '.join(und)} (a typical value would change "
                 f"the residual by less than {thr:.2f} noise floors; "
                 f"{cls.undetermined_hint or cls.excited_by})")
+        if nm in notes:
+            msg = (msg + "; " if msg else "") + notes[nm]
         sd_nm = {k: v for k, v in stds.get(nm, {}).items() if k not in und}
         findings.append(Finding(nm, status, float(shares[nm]), params, sd_nm,
                                 {**cls.coef_units, **cls().units()} if _default_ok(cls)

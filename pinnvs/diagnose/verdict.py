@@ -5,6 +5,8 @@ error left after the fit is judged against that channel's noise floor:
 
 * **explained** when the error after the fit is within :data:`EXPLAINED_RATIO` (2) times the
   floor (the error beyond noise within sqrt(3) floors);
+* not judged when usable in less than half of the held-out part (the image channels of a
+  flight that sees the marker in a few passes: their floor is not reliable there);
 * otherwise **unexplained**, with where (the flight phase and the 1 s of the held-out part
   where the leftover is largest) and what it follows (the regime variable,
   :func:`pinnvs.diagnose.compare.regime_variables`, its size correlates with best).
@@ -13,12 +15,13 @@ error left after the fit is judged against that channel's noise floor:
 estimated on the model's integrated residual, with a white part and a random-walk part
 (:func:`pinnvs.diagnose.data.rate_noise`). An EKF's wandering error is a random walk over a few
 samples -- and so is an unexplained force or torque the model lacks: the log alone cannot tell
-the two apart. So a floor that is mostly random walk (more than :data:`WALK_SHARE_MAX` of its
-power), or that moves a lot with the model (the floor on the base model's residual more than
-:data:`FLOOR_MOVE_MAX` times that on the fitted model's), is not taken as noise: the channel
-is judged against the floor's white part alone, bounded above by a model-free white-noise
-estimate (second differences of the logged ``v`` or ``w`` themselves), and the verdict says
-why.
+the two apart. So a floor of the fitted model that is mostly random walk (more than
+:data:`WALK_SHARE_MAX` of its power) is not taken as noise: the channel is judged against the
+floor's white part alone, bounded above by a model-free white-noise estimate (second
+differences of the logged ``v`` or ``w`` themselves), and the verdict says why, adding when
+the floor moves with the model (the base model's floor more than :data:`FLOOR_MOVE_MAX` times
+the fitted one's: it held dynamics the effects explain). Samples of unachievable commands
+(:mod:`pinnvs.diagnose.achievable`) are left out of these estimates too.
 
 The whole log is
 
@@ -39,7 +42,7 @@ from scipy.stats import spearmanr
 
 from .compare import flight_phases, regime_variables, residuals
 from .data import (RESOLUTION, LogData, channel_floor, error_beyond_noise, integrated_residual,
-                   rate_noise, robust_noise_sigma)
+                   mask_unachievable, rate_noise, robust_noise_sigma)
 
 __all__ = ["EXPLAINED_RATIO", "WALK_SHARE_MAX", "FLOOR_MOVE_MAX", "Verdict", "judge",
            "floor_character"]
@@ -55,6 +58,11 @@ FLOOR_MOVE_MAX = 1.5
 MAX_EXCLUDED_SHARE = 0.5
 
 _RATE_CHANNEL = {"translational": "accel_world", "rotational": "alpha_body"}
+_ERROR_KEY = {"translational": "accel_world", "rotational": "alpha_body", "pixel": "pixel",
+              "pixel_accel": "pixel_accel"}
+#: a channel usable in less than this share of the held-out part (the image channels when the
+#: marker is mostly out of view) is not judged: its floor is not reliable there
+MIN_USABLE = 0.5
 _LOG_STATE = {"accel_world": "v_world", "alpha_body": "w_body"}
 
 
@@ -109,8 +117,10 @@ def floor_character(ld: LogData, base, after, split: int) -> dict[str, dict]:
     for key, ch in _RATE_CHANNEL.items():
         if ch not in pa:
             continue
-        y_a = integrated_residual(ld.meas[ch], pa[ch], ld.sig.dt)[split:]
-        y_b = integrated_residual(ld.meas[ch], pb[ch], ld.sig.dt)[split:]
+        y_a = mask_unachievable({ch: integrated_residual(ld.meas[ch], pa[ch], ld.sig.dt)},
+                                ld.commands)[ch][split:]
+        y_b = mask_unachievable({ch: integrated_residual(ld.meas[ch], pb[ch], ld.sig.dt)},
+                                ld.commands)[ch][split:]
         s_w, q = rate_noise(y_a, dt_s)
         sb_w, qb = rate_noise(y_b, dt_s)
         white = np.maximum(g_w * s_w, RESOLUTION[ch])
@@ -128,8 +138,7 @@ def floor_character(ld: LogData, base, after, split: int) -> dict[str, dict]:
 
 
 def _where_and_follows(ld: LogData, after, test_rows: np.ndarray, ch_key: str) -> tuple[str, str]:
-    ch = {"translational": "accel_world", "rotational": "alpha_body", "pixel": "pixel",
-          "pixel_accel": "pixel_accel"}[ch_key]
+    ch = _ERROR_KEY[ch_key]
     res = residuals(ld, after).get(ch)
     if res is None:
         return "", ""
@@ -168,25 +177,31 @@ def judge(ld: LogData, base, after, split: int, test_rows: np.ndarray,
     """The verdict on a diagnosis (see the module docstring)."""
     char = floor_character(ld, base, after, split)
     channels, reasons = {}, []
+    res_after = residuals(ld, after)
     for ch, e_after in error_after.items():
         fl = heldout_floor.get(ch, np.nan)
         if not (np.isfinite(e_after) and np.isfinite(fl)):
             continue
+        r = res_after.get(_ERROR_KEY[ch])
+        if r is not None and test_rows.any():
+            usable = float(np.mean(np.all(np.isfinite(r[test_rows]), axis=1)))
+            if usable < MIN_USABLE:
+                reasons.append(f"{ch}: not judged: usable in {100 * usable:.0f} % of the "
+                               f"held-out part (the marker out of view), too few for its floor")
+                continue
         judged, note = fl, ""
         c = char.get(ch)
         if c is not None:
             moved = c["base_total"] / max(c["total"], 1e-300)
             walk = c["walk_share"] >= WALK_SHARE_MAX
-            if walk or moved > FLOOR_MOVE_MAX:
+            if walk:
                 judged = min(fl, c["white"], c["model_free_white"])
                 note = (f"its noise floor {fl:.3g} is {100 * c['walk_share']:.0f} % random walk"
-                        if walk else "") + (
-                    ("; " if walk else "") + f"it falls from {c['base_total']:.3g} to "
-                    f"{c['total']:.3g} when the effects are added" if moved > FLOOR_MOVE_MAX
-                    else "") + (
-                    f": that is dynamics or a wandering estimator error, which this log cannot "
-                    f"tell apart, not white noise; judged against the white part "
-                    f"{judged:.3g}")
+                        + (f" (on the model without the effects {c['base_total']:.3g}: the "
+                           f"floor moves with the model)" if moved > FLOOR_MOVE_MAX else "")
+                        + f": that is dynamics or a wandering estimator error, which this log "
+                          f"cannot tell apart, not white noise; judged against the white part "
+                          f"{judged:.3g}")
         ratio = e_after / judged if judged > 0 else np.inf
         ok = ratio <= EXPLAINED_RATIO
         bb = error_beyond_noise(error_before.get(ch, np.nan), judged)

@@ -37,7 +37,8 @@ from .image_motion import feature_accel_derivative
 from .signals import Signals, allocation_matrix
 
 __all__ = ["LinearDrag", "QuadraticDrag", "PolynomialDrag", "Wind", "GroundEffect",
-           "MotorLag", "MotorSpeedLag", "rotor_speed_lag_step", "ThrustScale",
+           "MotorLag", "MotorSpeedLag", "rotor_speed_lag_step", "rotor_speed_lagged_mean",
+           "ThrustScale",
            "PropellerAsymmetry", "PropellerElasticity",
            "TorqueBias", "VerticalForce", "GaussianDisturbance", "CameraFocal", "CameraTilt",
            "PrincipalPoint", "PixelNoise", "PixelLatency", "rotation_xyz",
@@ -428,6 +429,30 @@ def rotor_speed_lag_step(thrust_cmd_N, thrust_prev_N, dt_s: float, tau_s: float,
     return s * s
 
 
+def rotor_speed_lagged_mean(t_s: np.ndarray, f_cmd_N: np.ndarray, tau_s: float,
+                            max_rotor_thrust_N: float | None = None) -> np.ndarray:
+    """Mean thrust of each rotor over each log interval under a rotor-speed lag
+    (:func:`rotor_speed_lag_step`) of held commands ``f_cmd_N`` (N, 4) [N], exactly: with
+    ``s = sqrt(f)`` approaching ``s_c = sqrt(clip(f_cmd, 0, f_max))`` as ``s_c + (s_0 - s_c)
+    e^(-t / tau)``, the interval's mean of ``s^2`` is ``s_c^2 + 2 s_c (s_0 - s_c) (tau / dt)
+    (1 - a) + (s_0 - s_c)^2 (tau / 2 dt) (1 - a^2)``, ``a = e^(-dt / tau)``. ``t_s``: the
+    (N + 1) interval edges [s]; the speeds start at the first command's."""
+    f = np.asarray(f_cmd_N, dtype=float)
+    hi = np.inf if max_rotor_thrust_N is None else float(max_rotor_thrust_N)
+    s_c = np.sqrt(np.clip(f, 0.0, hi))
+    dt = np.diff(np.asarray(t_s, dtype=float))[:len(f)]
+    a = np.exp(-dt / tau_s)
+    g1 = (tau_s / dt) * (1.0 - a)
+    g2 = (tau_s / (2.0 * dt)) * (1.0 - a * a)
+    out = np.empty_like(f)
+    s0 = s_c[0].copy()
+    for k in range(len(f)):
+        e = s0 - s_c[k]
+        out[k] = s_c[k] ** 2 + 2.0 * s_c[k] * e * g1[k] + e * e * g2[k]
+        s0 = s_c[k] + e * a[k]
+    return out
+
+
 @register
 @dataclass
 class MotorSpeedLag(Effect):
@@ -437,13 +462,21 @@ class MotorSpeedLag(Effect):
     clipped to ``[0, w_max]``: a motor cannot spin backwards, so a commanded negative rotor
     thrust (a saturating manoeuvre) produces none. For small signals about hover this is
     :class:`MotorLag` with the same ``tau``; for large ones the ``w^2`` shape differs.
-    Injected by the simulator; not in the diagnosis library (the diagnosis's thrust-domain
-    lag is its small-signal approximation).
+    Fitted like :class:`MotorLag` (produced minus commanded, ``tau`` profiled) on the
+    logged wrench mixed into rotor thrusts; not in the default library itself: the diagnosis
+    tries it as the alternative to a motor lag it found and keeps the one the data prefer
+    (:mod:`pinnvs.diagnose.explain`).
     """
 
     tau_s: float = 0.03
     name: ClassVar[str] = "motor_speed_lag"
     channel: ClassVar[str] = "actuator"
+    typical: ClassVar[dict[str, float]] = {"tau_s": 0.03}
+    coef_units: ClassVar[dict[str, str]] = {"tau_s": "s"}
+    profile: ClassVar[dict[str, tuple[float, float]]] = {"tau_s": (0.004, 0.3)}
+    fixed: ClassVar[dict[str, float]] = {"produced_minus_commanded": 1.0}
+    excited_by: ClassVar[str] = MotorLag.excited_by + "; apart from a thrust lag only with " \
+                                                      "large rotor-speed swings"
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.tau_s) and self.tau_s > 0):
@@ -451,6 +484,34 @@ class MotorSpeedLag(Effect):
 
     def actuate(self, thrust_cmd_N, thrust_prev_N, dt, s):
         return rotor_speed_lag_step(thrust_cmd_N, thrust_prev_N, dt, self.tau_s)
+
+    @classmethod
+    def bounds(cls, sig):
+        return MotorLag.bounds(sig)
+
+    @classmethod
+    def regressors(cls, sig, tau_s: float | None = None):
+        """*Produced minus commanded* wrench of the rotor-speed lag, as :class:`MotorLag`'s
+        (fixed coefficient 1, ``tau`` the profile parameter): the logged wrench mixed into
+        rotor thrusts, each rotor's speed lagged exactly over the held command
+        (:func:`rotor_speed_lagged_mean`), the interval's mean thrust mixed back."""
+        tau = float(cls.typical["tau_s"] if tau_s is None else tau_s)
+        if tau <= 0:
+            raise ValueError(f"motor_speed_lag: tau_s [s] must be > 0, got {tau}")
+        root, idx = sig.history()
+        f_cmd = root.rotor_thrust_N
+        t_edges = np.append(root.t - 0.5 * root.dt, root.t[-1] + 0.5 * root.dt[-1])
+        f_max = getattr(root, "max_rotor_thrust_N", None)
+        f_prod = rotor_speed_lagged_mean(t_edges, f_cmd, tau, f_max)
+        A = allocation_matrix(root.arm_length_m, root.yaw_moment_coeff_m)
+        d = ((f_prod - f_cmd) @ A.T)[idx]
+        return {"produced_minus_commanded": {
+            "accel_world": sig.thrust_dir_world * (d[:, 0] / sig.mass_kg)[:, None],
+            "alpha_body": sig.body_alpha(d[:, 1:])}}
+
+    @classmethod
+    def from_fit(cls, coef, fitted=None):
+        return cls(tau_s=max(coef.get("tau_s", cls.typical["tau_s"]), 1e-4))
 
 
 @register

@@ -83,6 +83,8 @@ class Signals:
     g: float
     arm_length_m: float = TABLE_I.arm_length_m
     yaw_moment_coeff_m: float = TABLE_I.yaw_moment_coeff_m
+    #: rotor thrust limit [N] (sidecar, else :mod:`pinnvs.diagnose.achievable`'s default)
+    max_rotor_thrust_N: float | None = None
     uv_meas_px: np.ndarray | None = None
     p_cam_m: np.ndarray | None = None
     f_px: float | None = None
