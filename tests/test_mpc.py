@@ -340,3 +340,21 @@ def test_reliability_over_random_states(rti):
     bad = RTISolver(MPCProblem(_NaNModel(), N=4), derivatives="casadi")
     cb = reliability_sweep(bad, states[:5], steps=2)
     assert cb["failed"] == 5 and cb["raised"] == 0 and cb["nonfinite"] == 0
+
+
+def test_nmpc_through_the_px4_stub():
+    """The same controller in OFFBOARD through the in-process PX4 stub (attitude setpoints and
+    normalised thrust, as on the wire) tracks the AGV closer than the PID does there."""
+    from pinnvs.control.pid import ImagePID
+    from pinnvs.px4.companion import fly_offboard
+    from pinnvs.px4.inprocess import InProcessFlight
+
+    err = {}
+    for name, ctrl in (("nmpc", NMPCController()), ("pid", ImagePID())):
+        with InProcessFlight(start_altitude_m=4.0, trajectory="lemniscate", radius_m=1.0,
+                             agv_speed_mps=0.5, seed=0) as fc:
+            log = fly_offboard(fc, ctrl, duration_s=4.0)
+        d = log.data
+        err[name] = float(np.hypot(d.x - d.tx, d.y - d.ty).to_numpy()[50:].mean())
+        assert np.all(np.isfinite(log.col("thrust")))
+    assert err["nmpc"] < 0.5 * err["pid"]
