@@ -129,3 +129,27 @@ def test_training_plan_follows_the_skewness():
     with pytest.raises(ValueError, match="unknown learned model"):
         training_plan("resnet", epsilon=1.0, n_total=10, gazebo_fraction=0.1, seed=0,
                       quick=True)
+
+
+def test_data_factor_stepper_advances_cells_together():
+    from pinnvs.experiments.datafactor import DataFactorSearch
+
+    curves = {"a": (20.0, 2.0e5, 6600.0), "b": (10.0, 1.0e5, 12000.0)}   # a + b / N
+    searches = {c: DataFactorSearch(a + b / n_star, rel_tol=0.01)
+                for c, (a, b, n_star) in curves.items()}
+    rounds = 0
+    while any(s.next_n() is not None for s in searches.values()):
+        rounds += 1
+        for c, s in searches.items():
+            n = s.next_n()
+            if n is not None:
+                a, b, _ = curves[c]
+                s.tell(n, a + b / n)
+    for c, (a, b, n_star) in curves.items():
+        r = searches[c].result()
+        assert n_star <= r.n_star <= 1.01 * n_star
+        assert r == data_factor(lambda n: a + b / n, a + b / n_star, rel_tol=0.01)
+    assert rounds <= 12
+    s = DataFactorSearch(30.0)
+    with pytest.raises(ValueError, match="expected a result for N = 4000"):
+        s.tell(8000, 10.0)

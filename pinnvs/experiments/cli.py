@@ -67,11 +67,25 @@ def run(args: argparse.Namespace) -> int:
               f"{len(cached)} cached, {len(skipped)} not available")
         for r in reasons:
             print(f"  {'':14s} not available: {r}")
-        runnable.extend(todo)
+        if item != "fig7":        # Fig. 7's sizes come from its bisection, below
+            runnable.extend(todo)
     if args.list:
         return 0
     rep = run_sweep(runnable, store, scheduler=args.scheduler, n_workers=args.workers,
                     progress=args.progress)
+    if "fig7" in items:
+        from .fig7 import fig7_factors
+        from .runner import availability
+        why = availability(grid("fig7", quick)[0])
+        if why:
+            print(f"  fig7: not available: {why}")
+        else:
+            try:
+                fig7_factors(store, quick, scheduler=args.scheduler, progress=args.progress)
+                print("  fig7: data factors written")
+            except RuntimeError as exc:
+                print(f"  fig7 FAILED: {exc}", file=sys.stderr)
+                return 1
     print(f"reproduce: {rep.summary()}")
     for w in sorted(rep.per_worker):
         print(f"  worker {w}: {rep.per_worker[w]} runs, {rep.busy_s[w]:.1f} s busy")

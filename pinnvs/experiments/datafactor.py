@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable
 
-__all__ = ["DataFactor", "data_factor"]
+__all__ = ["DataFactor", "DataFactorSearch", "data_factor"]
 
 
 @dataclass(frozen=True)
@@ -35,6 +35,58 @@ class DataFactor:
     evaluations: list[tuple[int, float]] = field(default_factory=list)
 
 
+class DataFactorSearch:
+    """:func:`data_factor`'s search as a stepper, so that many cells can advance together
+    (one sweep of flights per round): ``next_n()`` is the size to evaluate next (``None``:
+    done), ``tell(n, percent)`` its %DTW, ``result()`` the :class:`DataFactor`."""
+
+    def __init__(self, target_percent: float, n0: int = 4000, n_max: int = 64000,
+                 rel_tol: float = 0.05):
+        if not (n0 >= 1 and n_max >= n0):
+            raise ValueError(f"need 1 <= n0 <= n_max, got n0={n0}, n_max={n_max}")
+        if not (rel_tol > 0):
+            raise ValueError(f"rel_tol must be > 0, got {rel_tol}")
+        if not math.isfinite(target_percent):
+            raise ValueError(f"target_percent must be finite, got {target_percent}")
+        self.target, self.n0, self.n_max, self.rel_tol = target_percent, n0, n_max, rel_tol
+        self.evaluations: list[tuple[int, float]] = []
+        self.lo: int | None = None          # largest size known to fail
+        self.hi: int | None = None          # smallest size known to meet the target
+        self._next: int | None = n0
+        self._done = False
+
+    def next_n(self) -> int | None:
+        return None if self._done else self._next
+
+    def tell(self, n: int, percent: float) -> None:
+        if self._done or n != self._next:
+            raise ValueError(f"expected a result for N = {self._next}, got N = {n}")
+        self.evaluations.append((n, float(percent)))
+        if percent <= self.target:
+            self.hi = n
+        else:
+            self.lo = n
+        if self.hi == self.n0 or (self.hi is None and self.lo >= self.n_max):
+            self._done = True
+        elif self.hi is None:                       # still growing
+            self._next = min(2 * self.lo, self.n_max)
+        elif self.hi / self.lo - 1.0 <= self.rel_tol:
+            self._done = True
+        else:
+            mid = int(round(math.sqrt(self.lo * self.hi)))
+            if mid in (self.lo, self.hi):
+                self._done = True
+            else:
+                self._next = mid
+
+    def result(self) -> DataFactor:
+        if not self._done:
+            raise RuntimeError("the search is not finished")
+        if self.hi is None:
+            return DataFactor(math.inf, None, list(self.evaluations))
+        return DataFactor(100.0 * (self.hi / self.n0 - 1.0), self.hi, list(self.evaluations))
+
+
 def data_factor(percent_at: Callable[[int], float], target_percent: float, n0: int = 4000,
                 n_max: int = 64000, rel_tol: float = 0.05) -> DataFactor:
     """Smallest ``N`` (within ``rel_tol``) with ``percent_at(N) <= target_percent``.
@@ -46,37 +98,7 @@ def data_factor(percent_at: Callable[[int], float], target_percent: float, n0: i
         n_max: the largest size tried.
         rel_tol: bracket width at which the bisection stops (``hi / lo - 1``).
     """
-    if not (n0 >= 1 and n_max >= n0):
-        raise ValueError(f"need 1 <= n0 <= n_max, got n0={n0}, n_max={n_max}")
-    if not (rel_tol > 0):
-        raise ValueError(f"rel_tol must be > 0, got {rel_tol}")
-    if not math.isfinite(target_percent):
-        raise ValueError(f"target_percent must be finite, got {target_percent}")
-    evals: list[tuple[int, float]] = []
-
-    def meets(n: int) -> bool:
-        p = float(percent_at(n))
-        evals.append((n, p))
-        return p <= target_percent
-
-    if meets(n0):
-        return DataFactor(0.0, n0, evals)
-    lo, hi = n0, None
-    n = n0
-    while n < n_max:
-        n = min(2 * n, n_max)
-        if meets(n):
-            hi = n
-            break
-        lo = n
-    if hi is None:
-        return DataFactor(math.inf, None, evals)
-    while hi / lo - 1.0 > rel_tol:
-        mid = int(round(math.sqrt(lo * hi)))
-        if mid in (lo, hi):
-            break
-        if meets(mid):
-            hi = mid
-        else:
-            lo = mid
-    return DataFactor(100.0 * (hi / n0 - 1.0), hi, evals)
+    search = DataFactorSearch(target_percent, n0, n_max, rel_tol)
+    while (n := search.next_n()) is not None:
+        search.tell(n, float(percent_at(n)))
+    return search.result()

@@ -149,10 +149,25 @@ def item_table(item: str, store: ResultStore, quick: bool, tol_points: float = 1
         df.loc[df["verdict"] != "not checkable yet", "verdict"] = "not comparable"
         return df
     if item == "fig7":
+        from .fig7 import read_fig7
+        got = read_fig7(store, quick)
         why = availability(specs[0]) or "not yet run (make reproduce)"
-        return pd.DataFrame([{"path": tr, "paper K [%]": P["fig7"]["K_mean_percent"][tr],
-                              "here K [%]": "—", "verdict": "not checkable yet",
-                              "reason": short_reason(why)} for tr in TRAJS])
+        rows = []
+        for tr in TRAJS:
+            ks = [d["K_percent"] for d in (got or []) if d["trajectory"] == tr]
+            paper_k = P["fig7"]["K_mean_percent"][tr]
+            if not ks:
+                rows.append({"path": tr, "paper K [%]": paper_k, "here K [%]": "—",
+                             "verdict": "not checkable yet", "reason": short_reason(why)})
+                continue
+            finite = [k for k in ks if k is not None]
+            c = cell_stats(finite)
+            text = c.text(".0f") + ("" if len(finite) == len(ks) else
+                                    f", {len(ks) - len(finite)} not reached")
+            v, r = verdict(paper_k, c, tol_points)
+            rows.append({"path": tr, "paper K [%]": paper_k, "here K [%]": text,
+                         "verdict": v, "reason": r})
+        return pd.DataFrame(rows)
     if item == "table7":
         cells = collect(specs, store, lambda s: (s.gazebo_fraction, s.speed_mps))
         paper = {(g, v): P["table7"]["pinn"][i][j]
