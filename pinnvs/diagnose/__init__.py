@@ -6,7 +6,11 @@
   significant effects, errors before and after on the held-out last 30 %;
 * :mod:`.models`: the model interface (:class:`Model`), :class:`NominalModel`,
   :class:`AugmentedModel`;
+* :mod:`.achievable`: were the logged commands achievable (rotor thrusts in [0, f_max])?
+* :mod:`.verdict`: explained, partly unexplained, or not explained by the catalog;
 * :mod:`.hidden`: flights with hidden effects (tests and chapter 10).
+
+Logs from elsewhere: a PX4 ULog is read by :mod:`pinnvs.px4.ulog` (``diagnose flight.ulg``).
 """
 from .compare import error_by_phase, error_by_regime, residuals, rollout_errors  # noqa: F401
 from .data import LogData, prepare  # noqa: F401
