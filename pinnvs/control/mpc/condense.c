@@ -49,19 +49,20 @@ void pinnvs_condense_bwd(int N, int nx, int nu, const double *A, const double *B
         /* H[0:nu j, block j] = P_{j+1}[:, :nu j]' MB, and its transpose */
         const double *Pj = P + (long)(j + 1) * nx * nU;
         const int w = nu * j;
-        for (int i = 0; i < w; ++i) {
-            double s[64];
-            for (int c = 0; c < nu; ++c) s[c] = 0.0;
-            for (int k = 0; k < nx; ++k) {
-                const double p = Pj[(long)k * nU + i];
-                const double *mb = MB + k * nu;
-                for (int c = 0; c < nu; ++c) s[c] += p * mb[c];
-            }
-            for (int c = 0; c < nu; ++c) {
-                H[(long)i * nU + j * nu + c] = s[c];
-                H[(long)(j * nu + c) * nU + i] = s[c];
+        /* accumulate over k with P's rows contiguous in i */
+        for (int i = 0; i < w; ++i)
+            for (int c = 0; c < nu; ++c) H[(long)i * nU + j * nu + c] = 0.0;
+        for (int k = 0; k < nx; ++k) {
+            const double *prow = Pj + (long)k * nU, *mb = MB + k * nu;
+            for (int i = 0; i < w; ++i) {
+                const double p = prow[i];
+                double *hrow = H + (long)i * nU + j * nu;
+                for (int c = 0; c < nu; ++c) hrow[c] += p * mb[c];
             }
         }
+        for (int i = 0; i < w; ++i)
+            for (int c = 0; c < nu; ++c)
+                H[(long)(j * nu + c) * nU + i] = H[(long)i * nU + j * nu + c];
         /* MA = M Aj; Mn = Aj' MA + diag(Wx_{j-1}); lamn = qxc_{j-1} + Aj' lam */
         for (int r = 0; r < nx; ++r) {
             double *ma = MA + r * nx;
