@@ -9,14 +9,20 @@
  */
 #include <string.h>
 
-void pinnvs_condense_bwd(int N, int nx, int nu, const double *A, const double *B,
-                         const double *P, const double *Wx, const double *qxc,
-                         const double *Wu, const double *qu, double *H, double *h,
-                         double *work)
+void pinnvs_condense_bwd(int N, int nx, int nu, const double *restrict A,
+                         const double *restrict B, const double *restrict P,
+                         const double *restrict Wx, const double *restrict qxc,
+                         const double *restrict Wu, const double *restrict qu,
+                         double *restrict H, double *restrict h, double *restrict work)
 {
     const int nU = N * nu;
-    double *M = work, *MA = M + nx * nx, *Mn = MA + nx * nx, *MB = Mn + nx * nx;
-    double *lam = MB + nx * nu, *lamn = lam + nx;
+    /* disjoint slices of work: restrict-qualified so that the compiler vectorises */
+    double *restrict M = work;
+    double *restrict MA = work + nx * nx;
+    double *restrict Mn = work + 2 * nx * nx;
+    double *restrict MB = work + 3 * nx * nx;
+    double *restrict lam = work + 3 * nx * nx + nx * nu;
+    double *restrict lamn = work + 3 * nx * nx + nx * nu + nx;
     memset(M, 0, sizeof(double) * nx * nx);
     for (int r = 0; r < nx; ++r) {
         M[r * nx + r] = Wx[(N - 1) * nx + r];

@@ -48,14 +48,16 @@ from .problem import MPCProblem, Plan
 __all__ = ["RTISolver", "condense", "forward_sensitivities", "box_qp"]
 
 
-def forward_sensitivities(A: np.ndarray, B: np.ndarray, d: np.ndarray
+def forward_sensitivities(A: np.ndarray, B: np.ndarray, d: np.ndarray, P_out=None
                           ) -> tuple[np.ndarray, np.ndarray]:
     """The affine prediction ``dX_i = c_i + P_i dU`` of ``dx_{i+1} = A_i dx_i + B_i du_i + d_i``,
     ``dx_0 = 0``: ``c (N+1, nx)``, ``P (N+1, nx, N nu)`` (row ``i`` depends on ``dU_0..dU_{i-1}``
-    only). Args: ``A (N, nx, nx)``, ``B (N, nx, nu)``, ``d (N, nx)``."""
+    only). Args: ``A (N, nx, nx)``, ``B (N, nx, nu)``, ``d (N, nx)``; ``P_out``: a zeroed
+    ``(N+1, nx, N nu)`` buffer to fill (the blocks above the diagonal are never written, so a
+    buffer reused for the same shape stays valid without zeroing it again)."""
     N, nx, nu = B.shape
     c = np.zeros((N + 1, nx))
-    P = np.zeros((N + 1, nx, N * nu))
+    P = np.zeros((N + 1, nx, N * nu)) if P_out is None else P_out
     for i in range(N):
         c[i + 1] = A[i] @ c[i] + d[i]
         if i:
@@ -223,6 +225,12 @@ class RTISolver:
         """Forget the stored plan (the next :meth:`step` starts from hover)."""
         self.plan: Plan | None = None
 
+    def _P_buffer(self, N: int) -> np.ndarray:
+        bufs = self.__dict__.setdefault("_P_bufs", {})
+        if N not in bufs:
+            bufs[N] = np.zeros((N + 1, self.problem.nx, N * self.problem.nu))
+        return bufs[N]
+
     # --- one Gauss-Newton SQP step ---------------------------------------------------------
     def iterate(self, X_bar: np.ndarray, U_bar: np.ndarray, eta_d: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -241,7 +249,7 @@ class RTISolver:
         qu = Wu * (U_bar - p.u_hover)
         # the soft state box: the squared violation at the linearised prediction X_bar + c
         # (computed after condensing; the Hessian term needs the active set first)
-        sens = forward_sensitivities(A, B, d)
+        sens = forward_sensitivities(A, B, d, self._P_buffer(N))
         c = sens[0]
         Xhat = X_bar[1:] + c[1:]
         Xb = Xhat[:, p.x_idx]
