@@ -7,8 +7,9 @@ in the report, not faked), and submits the rest to a Dask cluster: a
 :class:`distributed.LocalCluster` of 2 worker processes with 1 thread each by default, or the
 scheduler at a given address (``tcp://host:8786``) for a cluster whose workers see the same
 store folder. Specs that share a learned model wait for one training task (the model is
-saved by the training worker and loaded by the flights). Each worker computes a spec (:func:`~pinnvs.experiments.runner.compute`) and
-writes its entry itself (atomically); the client only counts. A killed sweep (Ctrl-C, a lost
+saved by the training worker and loaded by the flights). Each worker computes a spec
+(:func:`~pinnvs.experiments.runner.compute`) and writes its entry itself (atomically); the
+client only counts. A killed sweep (Ctrl-C, a lost
 machine) therefore loses at most the flights in progress: run it again and only what is
 missing is computed. A tqdm bar counts completed specs.
 """
