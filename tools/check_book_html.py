@@ -267,8 +267,9 @@ def check_page(root: Path, path: Path, chapters: set[int],
             if any(len(x) > CODE_LINE_CHARS for x in pre.get_text().split("\n")):
                 st.outputs_long_lines += 1
     for el in main.find_all(["p", "li", "dt", "dd"]):
-        if el.find_parent("div", class_="cell") is not None or el.find(["p", "li"]):
-            continue
+        if (el.find_parent("div", class_="cell") is not None or el.find(["p", "li"])
+                or el.find_parent(["table", "figure"]) is not None):
+            continue                            # prose: not code, tables or captions
         words = el.get_text(" ", strip=True)
         if words:
             st.prose_lines += math.ceil(len(words) / PROSE_LINE_CHARS)
