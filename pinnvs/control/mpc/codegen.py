@@ -52,10 +52,17 @@ def _compile(c_source: str, name: str,
         return None
     digest = hashlib.sha256((c_source + repr(flag_sets)).encode()).hexdigest()[:20]
     out_dir = cache_dir()
-    out_dir.mkdir(parents=True, exist_ok=True)
     lib = out_dir / f"{name}_{digest}.so"
     if lib.exists():
         return lib
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        return _build(cc, c_source, name, flag_sets, out_dir, lib)
+    except OSError:                      # a read-only cache: the caller falls back
+        return None
+
+
+def _build(cc, c_source, name, flag_sets, out_dir: Path, lib: Path) -> Path | None:
     with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
         src = Path(tmp) / f"{name}.c"
         src.write_text(c_source)
