@@ -54,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
     if args.workers < 1:
         print("reproduce: --workers must be >= 1", file=sys.stderr)
         return 2
+    if args.store:     # also where the learned models are kept (workers inherit it)
+        os.environ["PINNVS_STORE"] = os.path.abspath(args.store)
     store = ResultStore(args.store)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     print(f"reproduce ({'quick' if quick else 'full'} grids) into {store.root}")
