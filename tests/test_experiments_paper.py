@@ -76,7 +76,8 @@ def test_data_factor_recovers_a_closed_form():
         data_factor(pct, target, n0=10, n_max=5)
 
 
-def test_reproduce_lists_what_it_cannot_run(tmp_path, capsys):
+def test_reproduce_lists_what_it_cannot_run(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("PINNVS_STORE", str(tmp_path))     # restored after the test
     assert main(["reproduce", "--quick", "--list", "--store", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     for item in ITEMS:
