@@ -26,11 +26,13 @@ the fitted one's: it held dynamics the effects explain). Samples of unachievable
 The whole log is
 
 * **explained**: every channel explained and no fit outside its bounds or cancelling another;
-* **not explained by the catalog**: some channel unexplained and, in every unexplained one,
-  the effects found removed less than half of the error beyond the (judged) floor -- or the
-  commands were unachievable in most of the log;
+* **not explained by the catalog**: some channel unexplained beyond its whole floor and, in
+  every such channel, the effects found removed less than half of the error beyond the
+  (judged) floor -- or the commands were unachievable in most of the log;
 * **partly unexplained** otherwise (which channels, where, what the leftover follows; which
-  fits were out of bounds or cancelled another).
+  fits were out of bounds or cancelled another), a channel within 2x its whole floor but not
+  of its white part included: its floor's random walk may be an estimator's wandering error
+  (then the log is explained) or dynamics the catalog lacks, which this log cannot tell.
 """
 from __future__ import annotations
 
@@ -204,12 +206,16 @@ def judge(ld: LogData, base, after, split: int, test_rows: np.ndarray,
                           f"{judged:.3g}")
         ratio = e_after / judged if judged > 0 else np.inf
         ok = ratio <= EXPLAINED_RATIO
+        # unexplained only because the floor's random walk is not taken as noise: within
+        # 2x of the whole floor (an EKF's wandering error would make it so)
+        floor_only = bool(not ok and judged < fl and e_after <= EXPLAINED_RATIO * fl)
         bb = error_beyond_noise(error_before.get(ch, np.nan), judged)
         ba = error_beyond_noise(e_after, judged)
         fall = 1.0 - ba / bb if bb > 0 else 0.0
         entry = {"error_before": float(error_before.get(ch, np.nan)), "error_after": float(e_after),
                  "floor": float(fl), "judged_floor": float(judged), "ratio": float(ratio),
-                 "explained": bool(ok), "beyond_noise_fall": float(fall), "note": note,
+                 "explained": bool(ok), "floor_only": floor_only,
+                 "beyond_noise_fall": float(fall), "note": note,
                  "where": "", "follows": ""}
         if not ok:
             entry["where"], entry["follows"] = _where_and_follows(ld, after, test_rows, ch)
@@ -236,7 +242,9 @@ def judge(ld: LogData, base, after, split: int, test_rows: np.ndarray,
         verdict = "explained"
         reasons.append("every channel's error after the fit is within "
                        f"{EXPLAINED_RATIO:g}x its noise floor")
-    elif unexplained and all(channels[c]["beyond_noise_fall"] < 0.5 for c in unexplained):
+    elif any(not channels[c]["floor_only"] for c in unexplained) and all(
+            channels[c]["beyond_noise_fall"] < 0.5 for c in unexplained
+            if not channels[c]["floor_only"]):
         verdict = "not explained by the catalog"
     else:
         verdict = "partly unexplained"
