@@ -172,7 +172,7 @@ def run_sweep(specs: Iterable[ExperimentSpec], store: ResultStore | None = None,
             one = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
                                     "MKL_NUM_THREADS")}
             cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, env=one)
+                                   dashboard_address=":0", env=one)   # any free port
             client = Client(cluster)
         else:
             client = Client(scheduler)
