@@ -12,8 +12,14 @@
    NumPy from the weights, the fastest path the notes measured): a stand-in until the PINN
    lands, for the speed target of the ROADMAP (median <= 0.5 ms, p99 <= 1.5 ms, >= 100x IPOPT).
 4. Table VI: our "proposed" row (mean, median, p99 of the controller update during the flight)
-   beside the paper's Jetson Nano numbers. We did not build Tube MPC or Adaptive MPC: their
-   rows are the paper's only.
+   beside the paper's Jetson Nano numbers, and the two baselines flown on the same flight
+   (same trajectory, duration and seed), each tuned to about the proposed controller's
+   tracking error: Tube MPC (:class:`pinnvs.control.mpc.tube.TubeMPCController`, LQR weights
+   x30, each tightening capped at 5 % of its half-width, the residual bound measured on a PID
+   flight before the timed one) and Adaptive MPC
+   (:class:`pinnvs.control.mpc.adaptive.AdaptiveMPCController`, RLS of 1/m and f with
+   forgetting 0.99, a rebuild when an estimate moves by 2 %; its rebuilds are inside the timed
+   updates). Their per-update times, tracking errors and the ratios baseline / proposed.
 
 One core (``OPENBLAS_NUM_THREADS=1``); the machine is shared, so wall-clock times move with its
 load (printed): each figure is given as wall-clock time and as the process CPU time
@@ -95,12 +101,13 @@ class MLPResidualModel:
         return _Model()
 
 
-def _record_flight(duration_s: float):
-    """The NMPC (RTI, nominal) on the fast lemniscate: update times and the solver's inputs."""
+def _record_flight(duration_s: float, ctrl=None):
+    """A controller (default: the NMPC, RTI, nominal) on the fast lemniscate: update times and
+    the solver's inputs."""
     from pinnvs.control.mpc.controller import NMPCController
     from pinnvs.sim.runner import fly
 
-    ctrl = NMPCController()
+    ctrl = NMPCController() if ctrl is None else ctrl
     times: list[float] = []
     cpu: list[float] = []
     inner = ctrl.update
@@ -121,6 +128,26 @@ def _record_flight(duration_s: float):
     err = np.hypot(d.x - d.tx, d.y - d.ty).to_numpy()
     return (np.array(times)[ok], np.array(cpu)[ok], h["eta"][ok], h["eta_d"][ok],
             ctrl.counters, float(err.mean()), float(d.visible.mean()))
+
+
+#: the baselines' tuning for Table VI (module docstring)
+TUBE_TUNING = {"q_scale": 30.0, "max_share": 0.05}
+ADAPTIVE_TUNING = {"lam": 0.99, "tol": 0.02}
+
+
+def _baselines(duration_s: float) -> dict:
+    """Tube and Adaptive MPC on the same flight as the proposed controller."""
+    from pinnvs.control.mpc.adaptive import AdaptiveMPCController
+    from pinnvs.control.mpc.tube import TubeMPCController
+
+    out = {}
+    for name, make in (("Tube MPC [27]", lambda: TubeMPCController(**TUBE_TUNING)),
+                       ("Adaptive MPC [28]", lambda: AdaptiveMPCController(**ADAPTIVE_TUNING))):
+        ctrl = make()
+        upd, upd_cpu, _, _, counters, err, vis = _record_flight(duration_s, ctrl)
+        out[name] = {"wall": upd, "cpu": upd_cpu, "counters": counters, "err": err, "vis": vis,
+                     "ctrl": ctrl}
+    return out
 
 
 def _replay(model, etas, etads, n_ipopt: int) -> dict:
@@ -191,16 +218,33 @@ def main() -> None:
                 _replay(NominalADVSModel("paper"), etas, etads, n_ipopt))
     _print_pair("same states, nominal + MLP residual 30-64-64-24 (learned-model size stand-in)",
                 _replay(MLPResidualModel(), etas, etads, max(5, n_ipopt // 3)))
+    base = _baselines(dur)
+    for name, b in base.items():
+        extra = ""
+        c = b["ctrl"]
+        if hasattr(c, "e_bar"):
+            extra = (f"tube e_bar {np.round(c.e_bar, 3).tolist()} (M = {c.M}), capped "
+                     f"{c.tight['capped']}")
+        if hasattr(c, "mass_hat_kg"):
+            extra = f"m_hat {c.mass_hat_kg:.3f} kg, f_hat {c.f_hat_px:.1f} px"
+        print(f"   closed loop, same flight, {name}: tracking error mean {b['err']:.3f} m, "
+              f"marker visible {100 * b['vis']:.1f} %, ticks {b['counters']}; {extra}")
     print("   Table VI: one forward pass [s], lemniscate r = 2.5 m at 1.5 m/s")
-    print(f"   {'algorithm':22s} {'mean':>10s} {'median':>10s} {'p99':>10s}   paper (Jetson Nano) "
+    print(f"   {'algorithm':26s} {'mean':>10s} {'median':>10s} {'p99':>10s}   paper (Jetson Nano) "
           f"mean / median")
+    rows = {"Proposed": {"wall": upd, "cpu": upd_cpu}}
+    rows.update(base)
     for name, (pm, pmed) in PAPER_TABLE_VI.items():
-        if name == "Proposed":
-            for label, t in (("proposed, wall", upd), ("proposed, cpu", upd_cpu)):
-                med, p99, mean = (x * 1e-3 for x in _stats(t))
-                print(f"   {label:22s} {mean:10.2e} {med:10.2e} {p99:10.2e}   {pm:.2e} / {pmed:.2e}")
-        else:
-            print(f"   {name:22s} {'not built':>10s} {'':>10s} {'':>10s}   {pm:.2e} / {pmed:.2e}")
+        for clock in ("wall", "cpu"):
+            med, p99, mean = (x * 1e-3 for x in _stats(rows[name][clock]))
+            label = f"{name.split(' [')[0].lower()}, {clock}"
+            print(f"   {label:26s} {mean:10.2e} {med:10.2e} {p99:10.2e}   {pm:.2e} / {pmed:.2e}")
+    for clock in ("wall", "cpu"):
+        pr = _stats(rows["Proposed"][clock])
+        for name in base:
+            b = _stats(rows[name][clock])
+            print(f"   ours, {clock}: {name} / proposed: mean {b[2] / pr[2]:.2f}x, median "
+                  f"{b[0] / pr[0]:.2f}x, p99 {b[1] / pr[1]:.2f}x")
     tm, tmed = PAPER_TABLE_VI["Tube MPC [27]"]
     am, amed = PAPER_TABLE_VI["Adaptive MPC [28]"]
     pm, pmed = PAPER_TABLE_VI["Proposed"]
