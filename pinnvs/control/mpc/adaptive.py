@@ -196,11 +196,9 @@ class AdaptiveMPCController(NMPCController):
             p.x_lo, p.x_hi = p._x_lo_full, p._x_hi_full
             return
         e_bar, _, _ = tube_bound(self.A_K, self.w_bar)
-        lo, hi = p.x_lo, p.x_hi
         p.x_lo, p.x_hi = p._x_lo_full, p._x_hi_full
         t = tightened_bounds(p, e_bar, self.K, self.max_share)
         p.x_lo, p.x_hi = t["x_lo"], t["x_hi"]
-        del lo, hi
 
     def update(self, obs: Observation) -> Command:
         cmd = super().update(obs)

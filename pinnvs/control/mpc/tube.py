@@ -41,8 +41,6 @@ simple form of that choice (counted in :attr:`TubeMPCController.counters` ``"tub
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
