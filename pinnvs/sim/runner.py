@@ -38,7 +38,7 @@ from ..control.base import Command, Controller, Observation
 from ..control.pid import ImagePID
 from ..effects.base import Effect
 from ..frames import R_BODY_CAM_NOMINAL
-from ..logs import IMAGE_COLUMNS, FlightLog
+from ..logs import IMAGE_COLUMNS, FlightLog, vehicle_sidecar
 from ..params import LOOP_RATES, TABLE_I, LoopRates, MultirotorParams
 from .plant import EstimatorNoise, Plant, TargetOdometryNoise, target_odometry_rng
 from .trajectories import Trajectory, make_trajectory
@@ -328,7 +328,7 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
     df = _log_frame(arr)
     cp = params.camera
     meta = {
-        "mass": params.mass_kg, "inertia": list(params.inertia_kgm2), "g": params.g_mps2,
+        **vehicle_sidecar(params),
         "dt": 1.0 / log_hz, "f": cp.f_px, "width": cp.width_px, "height": cp.height_px,
         "marker_size": cp.marker_size_m, "source": "pinnvs.sim", "seed": int(seed),
         "trajectory": {"name": path.name, "radius_m": path.radius_m,
@@ -339,8 +339,6 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
         "R_body_cam": R_BODY_CAM_NOMINAL.tolist(),
         "t_body_cam": t_body_cam.tolist(),
         "t_body_range": list(plant.geometry.t_body_range_m),
-        "arm_length": params.arm_length_m, "yaw_moment_coeff": params.yaw_moment_coeff_m,
-        "max_rotor_thrust": params.max_rotor_thrust_N,
         "effects": ([str(e) for e in fx] if record_effects else "hidden"),
     }
     ctrl_info = getattr(ctrl, "sidecar_info", None)
