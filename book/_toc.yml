@@ -14,17 +14,17 @@ parts:
     numbered: true
     chapters:
       - file: 04-simulator
-      # - file: 05-data-sets
-  # - caption: Learning and control
-  #   numbered: true
-  #   chapters:
-  #     - file: 06-pinn
-  #     - file: 07-stability
-  #     - file: 08-nmpc
-  # - caption: Results
-  #   numbered: true
-  #   chapters:
-  #     - file: 09-results
+      - file: 05-data-sets
+  - caption: Learning and control
+    numbered: true
+    chapters:
+      - file: 06-pinn
+      - file: 07-stability
+      - file: 08-nmpc
+  - caption: Results
+    numbered: true
+    chapters:
+      - file: 09-results
   - caption: Beyond the paper
     numbered: true
     chapters:
