@@ -411,7 +411,8 @@ def main(argv: list[str] | None = None) -> int:
         print("--browser: no chromium on the PATH", file=sys.stderr)
         return 1
     if browser is None:
-        print("no headless Chromium: widths checked by the width budget only")
+        why = "--no-browser" if args.browser is False else "no headless Chromium on the PATH"
+        print(f"{why}: widths checked by the width budget only")
     report = check_book(root, browser)
     if args.stats:
         print(format_stats(report.stats))
