@@ -266,25 +266,8 @@ class _FlowNet(LearnedModel):
             layers = init_layers(sizes, cfg.seed, dtype, cfg.final_scale)
             params = [p for wb in layers for p in wb]
             loss_fn = self._loss_fn(layers, physics, data, dtype)
-            heldout_fn = None
-            if heldout is not None:
-                metric = heldout if callable(heldout) else heldout_metric(heldout)
-
-                def heldout_fn():
-                    self.layers = layers_to_numpy(layers)
-                    self._torch_layers = {}
-                    self.fitted = True
-                    return metric(self)
-
-            from .train import lbfgs_fit
-
-            self.history = lbfgs_fit(
-                params, loss_fn, max_iter=cfg.max_iter, chunk=cfg.chunk,
-                history_size=cfg.history_size, tolerance_grad=cfg.tolerance_grad,
-                tolerance_change=cfg.tolerance_change, heldout_fn=heldout_fn,
-                target_heldout=target_heldout, patience=cfg.patience,
-                min_delta=cfg.min_delta, restore_best=cfg.restore_best, progress=progress,
-                desc=self.name)
+            self.history = train_layers(self, layers, params, loss_fn, cfg, heldout,
+                                        target_heldout, progress)
         finally:
             torch.set_num_threads(threads)
         self.layers = layers_to_numpy(layers)
@@ -424,3 +407,27 @@ def _physics_rate_torch(groups, eta, u, n_points):
         it = torch.as_tensor(idx)
         out = out.index_put((it,), vector_field_replay(m)(eta[it], u[it]))
     return out
+
+
+def train_layers(model, layers, params, loss_fn, cfg, heldout, target_heldout, progress):
+    """Full-batch L-BFGS of a network model's torch ``layers`` (:func:`pinnvs.learn.train.lbfgs_fit`
+    with the config's settings), the held-out metric judged on the model as it stands at each
+    check. Shared by the PINN, the data-driven net and KNODE; returns the training history."""
+    from .train import lbfgs_fit
+
+    heldout_fn = None
+    if heldout is not None:
+        metric = heldout if callable(heldout) else heldout_metric(heldout)
+
+        def heldout_fn():
+            model.layers = layers_to_numpy(layers)
+            model._torch_layers = {}
+            model.fitted = True
+            return metric(model)
+
+    return lbfgs_fit(
+        params, loss_fn, max_iter=cfg.max_iter, chunk=cfg.chunk,
+        history_size=cfg.history_size, tolerance_grad=cfg.tolerance_grad,
+        tolerance_change=cfg.tolerance_change, heldout_fn=heldout_fn,
+        target_heldout=target_heldout, patience=cfg.patience, min_delta=cfg.min_delta,
+        restore_best=cfg.restore_best, progress=progress, desc=model.name)

@@ -19,9 +19,8 @@ import numpy as np
 from ..augmented import StateLayout
 from ..symbolic import backend_of, rk4
 from .base import NominalADVSModel
-from .flow import _ConfigIO, _torch_dtype, vector_field_replay
+from .flow import _ConfigIO, _torch_dtype, train_layers, vector_field_replay
 from .learned import LearnedModel, check_transition_set, data_hash
-from .scoring import heldout_metric
 from .mlp import Affine, init_layers, layers_to_numpy, layers_to_torch, mlp_forward
 
 __all__ = ["KNODEConfig", "KNODE"]
@@ -141,25 +140,8 @@ class KNODE(LearnedModel):
                 Er = sq / yD.numel()
                 return Er, {"data": float(Er.detach())}
 
-            heldout_fn = None
-            if heldout is not None:
-                metric = heldout if callable(heldout) else heldout_metric(heldout)
-
-                def heldout_fn():
-                    self.layers = layers_to_numpy(layers)
-                    self._torch_layers = {}
-                    self.fitted = True
-                    return metric(self)
-
-            from .train import lbfgs_fit
-
-            self.history = lbfgs_fit(
-                params, loss_fn, max_iter=cfg.max_iter, chunk=cfg.chunk,
-                history_size=cfg.history_size, tolerance_grad=cfg.tolerance_grad,
-                tolerance_change=cfg.tolerance_change, heldout_fn=heldout_fn,
-                target_heldout=target_heldout, patience=cfg.patience,
-                min_delta=cfg.min_delta, restore_best=cfg.restore_best, progress=progress,
-                desc=self.name)
+            self.history = train_layers(self, layers, params, loss_fn, cfg, heldout,
+                                        target_heldout, progress)
         finally:
             torch.set_num_threads(threads)
         self.layers = layers_to_numpy(layers)
