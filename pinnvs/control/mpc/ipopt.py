@@ -94,15 +94,7 @@ class IpoptSolver:
         ``previous.shifted(N)``; default: hover inputs rolled out). Returns a :class:`Plan`
         with ``X[0] = eta0``; ``success`` is IPOPT's."""
         p = self.problem
-        N = p.N if N is None else int(N)
-        eta0 = np.asarray(eta0, dtype=float).ravel()
-        eta_d = np.asarray(eta_d, dtype=float).ravel()
-        if eta0.shape != (p.nx,) or eta_d.shape != (p.nx,):
-            raise ValueError(f"eta0 and eta_d must be ({p.nx},), got {eta0.shape}, {eta_d.shape}")
-        if warm is None:
-            warm = p.hover_plan(eta0, N)
-        elif warm.N != N:
-            warm = _resized(warm, N)
+        N, eta0, eta_d, warm = solve_arguments(p, eta0, eta_d, N, warm)
         solver, lbg, ubg, lbx, ubx = self._nlp(N)
         Xw, Uw = warm.X[1:], np.clip(warm.U, p.u_lo, p.u_hi)
         Sw = p.violation(Xw)
@@ -120,6 +112,22 @@ class IpoptSolver:
         return Plan(X, U, J, p.slack(X), ok,
                     {"status": stats.get("return_status"), "iters": stats.get("iter_count"),
                      "wall_s": wall, "solver": "ipopt"})
+
+
+def solve_arguments(p: MPCProblem, eta0, eta_d, N: int | None, warm: Plan | None):
+    """The arguments of a solve checked and completed, for both solvers: the horizon (the
+    problem's by default), ``eta0`` and ``eta_d`` as ``(nx,)`` arrays, and a warm start of that
+    horizon (hover inputs rolled out by default, else ``warm`` resized)."""
+    N = p.N if N is None else int(N)
+    eta0 = np.asarray(eta0, dtype=float).ravel()
+    eta_d = np.asarray(eta_d, dtype=float).ravel()
+    if eta0.shape != (p.nx,) or eta_d.shape != (p.nx,):
+        raise ValueError(f"eta0 and eta_d must be ({p.nx},), got {eta0.shape}, {eta_d.shape}")
+    if warm is None:
+        warm = p.hover_plan(eta0, N)
+    elif warm.N != N:
+        warm = _resized(warm, N)
+    return N, eta0, eta_d, warm
 
 
 def _resized(plan: Plan, N: int) -> Plan:

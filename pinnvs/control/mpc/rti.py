@@ -277,17 +277,9 @@ class RTISolver:
               iters: int = 1) -> Plan:
         """``iters`` Gauss-Newton steps from ``warm`` (default: hover rolled out) with
         ``X[0] = eta0``. Does not touch the stored plan of :meth:`step`."""
+        from .ipopt import solve_arguments
         p = self.problem
-        N = p.N if N is None else int(N)
-        eta0 = np.asarray(eta0, dtype=float).ravel()
-        eta_d = np.asarray(eta_d, dtype=float).ravel()
-        if eta0.shape != (p.nx,) or eta_d.shape != (p.nx,):
-            raise ValueError(f"eta0 and eta_d must be ({p.nx},), got {eta0.shape}, {eta_d.shape}")
-        if warm is None:
-            warm = p.hover_plan(eta0, N)
-        elif warm.N != N:
-            from .ipopt import _resized
-            warm = _resized(warm, N)
+        N, eta0, eta_d, warm = solve_arguments(p, eta0, eta_d, N, warm)
         t0 = time.perf_counter()
         X, U = warm.X.copy(), warm.U.copy()
         X[0] = eta0
