@@ -45,6 +45,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from .atomic import write_text_atomic
+
 __all__ = ["REQUIRED_COLUMNS", "IMAGE_COLUMNS", "TARGET_COLUMNS", "OPTIONAL_COLUMNS", "UNITS",
            "FlightLog", "LogError", "load_log", "save_log", "validate_frame", "validate_meta",
            "validate_units", "sidecar_path", "QUAT_NORM_TOL", "DT_TOL", "HOVER_RATIO_RANGE",
@@ -578,22 +580,6 @@ def params_from_sidecar(meta: dict[str, Any]):
         arm_length_m=float(meta.get("arm_length", TABLE_I.arm_length_m)),
         yaw_moment_coeff_m=float(meta.get("yaw_moment_coeff", TABLE_I.yaw_moment_coeff_m)),
         max_rotor_thrust_N=float(meta.get("max_rotor_thrust", TABLE_I.max_rotor_thrust_N)))
-
-
-def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename:
-    readers see the old file or the new one, never half of one; a failure leaves the old."""
-    import tempfile
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def _json_default(o: Any) -> Any:

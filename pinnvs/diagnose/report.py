@@ -25,12 +25,11 @@ from __future__ import annotations
 import base64
 import html
 import io
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from ..atomic import write_text_atomic
 from . import plots
 
 __all__ = ["render_html", "write_report", "report_figures", "verdict_text", "render_notice",
@@ -354,19 +353,9 @@ def write_notice(out_dir, log_name: str, headline: str, reasons=(), log=None) ->
 
 
 def _write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename,
-    so that an earlier report is never left half overwritten."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)        # readable as any new file (mkstemp makes 0600)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write the page through :func:`pinnvs.atomic.write_text_atomic`, so that an earlier
+    report is never left half overwritten."""
+    write_text_atomic(path, text)
 
 
 def write_report(d, out_dir, log_name: str | None = None) -> Path:

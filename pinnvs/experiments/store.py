@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
 import pandas as pd
 
+from ..atomic import write_atomic
 from .spec import ExperimentSpec, code_hash
 
 __all__ = ["ResultStore", "StoredResult", "default_store_root", "TRACK_COLUMNS"]
@@ -51,19 +51,10 @@ class StoredResult:
 
 
 def _write_atomic(path: Path, write) -> None:
-    """``write(tmp_path)`` then rename onto ``path`` (same folder: an atomic rename)."""
+    """``write(tmp_path)`` then rename onto ``path`` (:func:`pinnvs.atomic.write_atomic`),
+    the folder created if missing."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    write_atomic(path, write)
 
 
 class ResultStore:

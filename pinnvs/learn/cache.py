@@ -17,11 +17,12 @@ import dataclasses
 import hashlib
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+
+from ..atomic import write_atomic
 
 __all__ = ["StaleCacheError", "data_cache_root", "config_json", "cache_key", "cache_path",
            "save_table", "load_table", "cached"]
@@ -87,15 +88,7 @@ def save_table(path: str | os.PathLike, columns: dict[str, np.ndarray],
         raise ValueError(f"columns of different lengths: {lengths}")
     table = pa.table({k: np.asarray(v) for k, v in columns.items()})
     table = table.replace_schema_metadata({b"pinnvs": json.dumps(header, sort_keys=True)})
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        pq.write_table(table, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_atomic(path, lambda tmp: pq.write_table(table, tmp))
 
 
 def load_table(path: str | os.PathLike, expect: dict[str, Any] | None = None

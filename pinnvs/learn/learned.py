@@ -19,12 +19,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from pathlib import Path
-import tempfile
 
 import numpy as np
 
+from ..atomic import write_atomic
 from .base import DiscreteModel
 from .scoring import one_step_loss, open_loop_errors, rate_scale_of  # noqa: F401 (re-exported)
 
@@ -181,15 +180,8 @@ class LearnedModel(DiscreteModel):
                 "model": self._meta()}
         arrays = {k: np.asarray(v) for k, v in self._arrays().items()}
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp.npz")
-        os.close(fd)
-        try:
-            np.savez(tmp, __meta__=np.asarray(json.dumps(meta)), **arrays)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-        return path
+        return write_atomic(path, lambda tmp: np.savez(
+            tmp, __meta__=np.asarray(json.dumps(meta)), **arrays), suffix=".tmp.npz")
 
     @classmethod
     def load(cls, path, data=(), check_code: bool = True) -> "LearnedModel":

@@ -56,6 +56,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..atomic import write_atomic
 from ..logs import FlightLog, LogError
 
 __all__ = ["read_ulog", "ulog_to_log", "ulog_topics", "add_arguments", "run"]
@@ -385,8 +386,6 @@ class UlogRecorder:
 
     def write(self, path: str | Path) -> Path:
         """Write the ``.ulg`` (through a temporary file and a rename)."""
-        import os
-        import tempfile
         from types import SimpleNamespace
         from pyulog import ULog
         if not len(self):
@@ -414,14 +413,8 @@ class UlogRecorder:
             u._data_list.append(SimpleNamespace(
                 name=name, multi_id=0, msg_id=msg_id, data=data,
                 field_data=[SimpleNamespace(field_name=fn, type_str=typ) for fn, typ in flat]))
-        path = Path(path)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
+        def write(tmp):
             with open(tmp, "wb") as fh:
                 u.write_ulog(fh)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+
+        return write_atomic(path, write)
