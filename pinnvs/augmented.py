@@ -388,7 +388,7 @@ def tilt_manoeuvre(tilt_rad: float = np.radians(10.0), period_s: float = 2.0,
     image exactly: see the tests); both models are evaluated on it, and the paper model's 1 s
     open-loop prediction (the NMPC's horizon) is compared with it.
     """
-    from tqdm import tqdm
+    from .progress import tqdm
 
     from .nominal import auxiliary_from_thrust, inertia_ratios
 

@@ -151,7 +151,7 @@ def simulate_nominal(x0, input_fn, duration_s: float, dt: float = 0.02,
         ``(t, X, U)``: times ``(K+1,)`` [s], states ``(K+1, 12)``, inputs ``(K, 6)``.
     """
     import numpy as np
-    from tqdm import tqdm
+    from .progress import tqdm
 
     from .symbolic import rk4
 

@@ -188,7 +188,7 @@ def run_sweep(specs: Iterable[ExperimentSpec], store: ResultStore | None = None,
                                  key=f"pinnvs-{s.key(store.code)[:16]}-{i}"): s
                    for i, s in enumerate(todo)}
         if progress:
-            from tqdm.auto import tqdm
+            from ..progress import tqdm
             bar = tqdm(total=len(futures), desc="sweep", unit="run")
         for n_done, fut in enumerate(as_completed(futures), 1):
             spec = futures[fut]

@@ -95,7 +95,7 @@ def training_time_sweep(P_pool, D_pool, H, epsilons=TABLE_III_PAPER["epsilon"],
     result is recorded beside the time. Returns a DataFrame (epsilon, N_p, N_r, model,
     seconds, iterations, held-out error [px])."""
     import pandas as pd
-    from tqdm.auto import tqdm
+    from ..progress import tqdm
 
     from .data import skewed_sizes
 

@@ -806,7 +806,7 @@ def _build_transition_columns(config, plan, folder: Path | None, progress: bool
     parts = []
     flights = plan
     if progress:    # (imported only when shown: tqdm.auto warns in a kernel without widgets)
-        from tqdm.auto import tqdm
+        from ..progress import tqdm
         flights = tqdm(plan, desc="flights of D", unit="flight")
     for spec in flights:
         log = fly_flight(spec, config)

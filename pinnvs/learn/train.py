@@ -76,7 +76,7 @@ def lbfgs_fit(params: list, loss_fn: Callable[[], tuple], *, max_iter: int, chun
         restore_best: end with the weights of the best held-out check.
     """
     import torch
-    from tqdm.auto import tqdm
+    from ..progress import tqdm
 
     if max_iter < 1:
         raise ValueError(f"max_iter must be >= 1, got {max_iter}")

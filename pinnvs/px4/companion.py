@@ -115,7 +115,7 @@ def fly_offboard(flight: FlightInterface, controller: Controller, duration_s: fl
     rows: list[list[float]] = []
     bar = None
     if progress:
-        from tqdm.auto import tqdm
+        from ..progress import tqdm
         bar = tqdm(total=n, desc="offboard flight", unit="tick", leave=False)
     pending: list[float] | None = None
     try:

@@ -215,7 +215,7 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
     status = "ok"
     bar = None
     if progress:
-        from tqdm.auto import tqdm
+        from ..progress import tqdm
         bar = tqdm(total=n_outer, desc=f"fly {path.name} ({camera})", unit="tick", leave=False)
     n_phys = int(round(physics_hz / inner_hz))
     j_last = n_inner - 1               # the range sensor is read after this inner tick only

@@ -111,7 +111,7 @@ def reliability_sweep(solver, states: np.ndarray, h_des_m: float = 3.64, steps: 
     (exceptions), ``nonfinite`` (a non-finite input in a plan reported successful) and
     ``outside_U`` (an input outside the box in a plan reported successful).
     """
-    from tqdm.auto import tqdm
+    from ...progress import tqdm
 
     from .problem import desired_state
 

@@ -268,7 +268,7 @@ def closed_loop(problem: MPCProblem, solver: IpoptSolver, eta0, eta_d, horizon, 
         bounds: compute the tails and the candidate bounds (1-2 extra one-step solves a step).
         progress: a tqdm bar.
     """
-    from tqdm import tqdm
+    from ...progress import tqdm
 
     eta = np.asarray(eta0, dtype=float).copy()
     eta_d = np.asarray(eta_d, dtype=float)
@@ -466,7 +466,7 @@ def sample_region(problem: MPCProblem, solver: IpoptSolver, n: int, horizon_fact
     rate up to ``vz_max_mps`` [m/s]. ``horizon_factory()`` gives the horizon of each loop
     (an :class:`AdaptiveHorizon` or an int); ``bounds`` as in :func:`closed_loop`; the same
     ``seed`` draws the same initial conditions."""
-    from tqdm import tqdm
+    from ...progress import tqdm
 
     rng = np.random.default_rng(seed)
     lay = problem.layout
@@ -493,7 +493,7 @@ def fixed_horizon_loops(problem: MPCProblem, solver: IpoptSolver, horizons, n: i
                         steps: int, seed: int = 0, progress: bool = False, **kw) -> dict:
     """``{N: [ClosedLoop] * n}``: loops at each fixed horizon ``N`` [steps] from the same ``n``
     seeded initial conditions (:func:`sample_region`'s draws; ``kw`` go to it)."""
-    from tqdm import tqdm
+    from ...progress import tqdm
 
     return {int(N): sample_region(problem, solver, n, lambda N=N: int(N), steps, seed=seed,
                                   keep_loops=True, **kw).loops
