@@ -250,3 +250,13 @@ def test_book_config_has_no_thebe_and_loads_the_bibliography():
     toc = yaml.safe_load((ROOT / "book" / "_toc.yml").read_text())
     numbered = [part.get("numbered") for part in toc["parts"]]
     assert numbered[:-1] and all(numbered[:-1]) and not numbered[-1]   # the appendix is not
+
+
+def test_chapter_number_read_past_an_unnumbered_title(book):
+    """The theme can put an unnumbered copy of the title before the numbered one (as the
+    built book does): the chapter's number is still found."""
+    root, write = book
+    write("03-c.html", "<h1>3. The third chapter</h1><p>As chapter 3 says.</p>",
+          title="The third chapter")
+    assert chk.chapter_numbers(root) == {1, 2, 3}
+    assert problems(root) == []

@@ -157,12 +157,11 @@ def chapter_numbers(root: Path) -> set[int]:
     numbers: set[int] = set()
     for path in root.glob("*.html"):
         soup = BeautifulSoup(path.read_text(encoding="utf-8", errors="replace"), "html.parser")
-        h1 = soup.select_one("main h1")
-        if h1 is None:
-            continue
-        m = re.match(r"\s*(\d+)\.?\s", h1.get_text(" "))
-        if m:
-            numbers.add(int(m.group(1)))
+        for h1 in soup.select("main h1"):      # the theme may add an unnumbered title too
+            m = re.match(r"\s*(\d+)\.?\s", h1.get_text(" "))
+            if m:
+                numbers.add(int(m.group(1)))
+                break
     return numbers
 
 
