@@ -292,6 +292,7 @@ def test_page_renders_in_headless_chromium_within_1280_px(two_effect, tmp_path):
     cmd = [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu",
            "--disable-background-networking", "--disable-component-update", "--disable-sync",
            "--no-first-run", f"--user-data-dir={tmp_path / 'profile'}", "--hide-scrollbars",
+           "--virtual-time-budget=20000", "--run-all-compositor-stages-before-draw",
            f"--screenshot={shot}", "--window-size=1280,2400", page.as_uri()]
     subprocess.run(cmd, check=True, capture_output=True, timeout=120)
     im = np.asarray(Image.open(shot).convert("RGB")).astype(float)
@@ -301,7 +302,9 @@ def test_page_renders_in_headless_chromium_within_1280_px(two_effect, tmp_path):
     assert np.mean(grey < 128) > 0.01                       # text and plot lines drawn
     # the content stays inside the centred 1040 px column: the margins right of it are the
     # page background throughout (nothing, not a table nor a figure, runs wider)
-    right = im[:, 1180:]
+    # (headless Chromium sometimes leaves the viewport's last ~110 rows unpainted, white
+    # across the page: judged above them)
+    right = im[:2200, 1180:]
     assert np.ptp(right.reshape(-1, 3), axis=0).max() < 3, "content wider than the page"
     assert np.mean(grey[:150, 120:1160] < 100) > 0.002      # the title at the top
     shutil.rmtree(tmp_path / "profile", ignore_errors=True)
