@@ -38,7 +38,13 @@ How each part of ``eta`` is measured (choices of ours; the paper does not say):
 * ``h_dot`` [m/s]: the camera's vertical velocity from the state estimate,
   ``(v + R (w x t_bc))_z`` (no differentiation).
 * ``r`` [px]: the corners as the camera gives them (ArUco order, relative to the principal
-  point), from the latest frame; a repeated frame (same ``image_t``) holds them.
+  point), from the latest frame; a repeated frame (same ``image_t``) holds them. With
+  ``level_camera=True`` they are the corners of the *virtual level camera*
+  (:func:`pinnvs.camera.level_camera_pixels`: each ray turned by the attitude estimate at the
+  frame's time into a camera with the same yaw and no roll or pitch), the pixels Eq. 10's
+  camera, which translates but does not turn, describes. The NMPC and the learned models'
+  data set D use the level camera (one convention for the state a model is trained on and the
+  state it is used on); the range footprint and the marker's size use the raw corners.
 * ``r_dot`` [px/s]: a causal difference at the camera's frame times. For a new frame at
   ``t_k`` with the previous frame at ``t_(k-1)`` (both visible, at most ``max_frame_gap_s``
   apart), ``d_k = (r_k - r_(k-1)) / (t_k - t_(k-1))``: with ``rate_filter_tau_s = 0`` (default)
@@ -201,6 +207,8 @@ class ADVSStateEstimator:
         max_pixel_rate_px_s: a corner moving faster than this between two frames is a
             detection glitch [px/s]: the rate restarts from that frame.
         unwrap_yaw: keep ``psi`` continuous over the flight.
+        level_camera: ``r`` and ``r_dot`` of the virtual level camera (module docstring)
+            instead of the body camera's raw pixels.
     """
 
     def __init__(self, n_points: int = 4, f_px: float | None = None,
@@ -211,7 +219,7 @@ class ADVSStateEstimator:
                  h_source: str = "range", h_coast_s: float = 1.0,
                  rate_filter_tau_s: float = 0.0,
                  max_frame_gap_s: float = 0.1, max_pixel_rate_px_s: float = 3000.0,
-                 unwrap_yaw: bool = True):
+                 unwrap_yaw: bool = True, level_camera: bool = False):
         if not 1 <= int(n_points) <= 4:
             raise ValueError(f"n_points must be 1..4 (the marker's corners), got {n_points!r}")
         if h_source not in H_SOURCES:
@@ -246,6 +254,7 @@ class ADVSStateEstimator:
                              f"{max_pixel_rate_px_s!r}")
         self.max_pixel_rate_px_s = float(max_pixel_rate_px_s)
         self.unwrap_yaw = bool(unwrap_yaw)
+        self.level_camera = bool(level_camera)
         self.reset()
 
     def reset(self) -> None:
@@ -260,16 +269,36 @@ class ADVSStateEstimator:
         self.valid = False
         self.h_source = "none"
         self.image_age_s = math.nan
+        self._R_hist: list[tuple[float, np.ndarray]] = []    # (t, R_wb) of recent ticks
+
+    def _R_at(self, t: float) -> np.ndarray:
+        """The attitude estimate at the last tick at or before ``t`` (a frame's time)."""
+        for th, R in reversed(self._R_hist):
+            if th <= t + 1e-9:
+                return R
+        return self._R_hist[0][1]
+
+    def _pixels(self, uv: np.ndarray, image_t: float) -> np.ndarray | None:
+        """The state's first n corners, flat (2n,): raw, or in the level camera (None where a
+        ray is above its horizon)."""
+        n = self.layout.n_points
+        if not self.level_camera:
+            return uv[:n].reshape(-1).copy()
+        from .camera import level_camera_pixels
+        try:
+            return level_camera_pixels(uv[:n], self._R_at(image_t), self.f_px,
+                                       self.R_body_cam).reshape(-1)
+        except ValueError:
+            return None
 
     def _new_frame(self, image_t: float, uv: np.ndarray, visible: bool) -> None:
-        n = self.layout.n_points
         uv = np.asarray(uv, dtype=float).reshape(-1, 2)
         seen = bool(visible) and uv.shape[0] >= 4 and bool(np.all(np.isfinite(uv[:4])))
         r_prev, t_prev = self._r, self._image_t
-        if not seen:
+        r = self._pixels(uv, image_t) if seen else None
+        if r is None:
             self._uv = self._r = self._r_dot = None
         else:
-            r = uv[:n].reshape(-1).copy()
             dt = math.nan if t_prev is None else image_t - t_prev
             if r_prev is not None and 0.0 < dt <= self.max_frame_gap_s:
                 d = (r - r_prev) / dt
@@ -295,10 +324,13 @@ class ADVSStateEstimator:
     def update(self, obs: Observation) -> np.ndarray:
         """``eta`` ``(4n+8,)`` at ``obs.t`` (NaN where not measured; see :attr:`valid`)."""
         image_t = float(obs.image_t)
+        R = quat_to_rotmat(np.asarray(obs.q_wb, dtype=float))
+        if self.level_camera:
+            self._R_hist.append((float(obs.t), R))
+            del self._R_hist[:-(2 + int(self.max_frame_gap_s * 1000))]   # a frame gap at 1 kHz
         if self._image_t is None or image_t > self._image_t:
             self._new_frame(image_t, obs.uv_px, obs.visible)
         self.image_age_s = float(obs.t) - image_t
-        R = quat_to_rotmat(np.asarray(obs.q_wb, dtype=float))
         euler = rotmat_to_euler(R)
         if self.unwrap_yaw and self._psi_prev is not None:
             euler[2] += 2.0 * math.pi * round((self._psi_prev - euler[2]) / (2.0 * math.pi))

@@ -625,10 +625,12 @@ def fly_flight(spec: FlightSpec, config: TransitionConfig, truth: bool = False):
 
 
 def transitions_from_log(log, steps=(1,), n_points: int = 4,
-                         h_sources=("range", "coast"), rate_filter_tau_s: float = 0.0
-                         ) -> dict[str, np.ndarray]:
+                         h_sources=("range", "coast"), rate_filter_tau_s: float = 0.0,
+                         level_camera: bool = True) -> dict[str, np.ndarray]:
     """Eq. 18's pairs from one log's measured columns
-    (:func:`pinnvs.measured.advs_states_from_log`).
+    (:func:`pinnvs.measured.advs_states_from_log`), with the pixels of the virtual level camera
+    by default (``level_camera``): the state the NMPC hands its model, so that a model is
+    trained on the state it is used on.
 
     A pair ``(eta[j], u[j], eta[j+s])`` is kept when every sample ``j .. j+s`` is valid and
     has its height from one of ``h_sources`` (default: the range sensor, read or coasted; the
@@ -638,7 +640,8 @@ def transitions_from_log(log, steps=(1,), n_points: int = 4,
     from ..measured import advs_states_from_log
 
     t, eta, u, valid, src = advs_states_from_log(log, return_h_source=True, n_points=n_points,
-                                                 rate_filter_tau_s=rate_filter_tau_s)
+                                                 rate_filter_tau_s=rate_filter_tau_s,
+                                                 level_camera=level_camera)
     valid = valid & np.isin(src, list(h_sources))
     dt = float(log.meta["dt"])
     c = np.concatenate([[0], np.cumsum(~valid)])   # invalid samples before each index

@@ -149,7 +149,7 @@ class AdaptiveMPCController(NMPCController):
         if hasattr(self, "_cache"):             # back to the nominal parameters
             self.model, self.problem, self.solver = self._cache[
                 self._key(self.params0.mass_kg, self.params0.camera.f_px)]
-            self.level.f_px = self.model.f_px
+            self.estimator.f_px = self.model.f_px
         super().reset()
         self.counters["rebuilds"] = 0
         if hasattr(self, "rls_m"):
@@ -183,7 +183,7 @@ class AdaptiveMPCController(NMPCController):
             self._cache[key] = (model, problem, solver)
         self.model, self.problem, self.solver = self._cache[key]
         if self.derotate_with_estimate:
-            self.level.f_px = self.model.f_px
+            self.estimator.f_px = self.model.f_px
         self.counters["rebuilds"] += 1
         self._retighten()
 

@@ -31,10 +31,10 @@ turn: tilting moves no pixel. A real camera fixed to the body turns with it, and
 ``dtheta`` shifts the image by about ``f dtheta`` (250 px/rad here): the first flights with raw
 pixels saw pixel rates of 140 px/s from the roll the NMPC itself commanded, read them as the
 target running away, and lost it within 0.3 s. So the controller hands the model the pixels of
-a *virtual level camera* (:func:`level_camera_pixels`: each corner's ray rotated by the
-attitude at the frame's time into a camera with the same yaw and no roll or pitch), and their
-rate by the same causal difference at frame times as :mod:`pinnvs.measured`; the height, the
-climb rate and the attitude come from :class:`~pinnvs.measured.ADVSStateEstimator`. This is
+a *virtual level camera* (:func:`pinnvs.camera.level_camera_pixels`: each corner's ray
+rotated by the attitude at the frame's time into a camera with the same yaw and no roll or
+pitch): :class:`~pinnvs.measured.ADVSStateEstimator` with ``level_camera=True``, the same
+estimator (and so the same state) that builds the learned models' data set D. This is
 the classical "virtual camera" of image-based visual servoing, and it is what makes Eq. 10's
 assumption hold.
 
@@ -55,9 +55,7 @@ import time
 import mujoco
 import numpy as np
 
-from collections import deque
-
-from ...camera import project
+from ...camera import level_camera_pixels
 from ...frames import R_BODY_CAM_NOMINAL
 from ...learn.base import DiscreteModel, NominalADVSModel
 from ...measured import ADVSStateEstimator
@@ -67,8 +65,7 @@ from .ipopt import IpoptSolver
 from .problem import TILT_MAX_RAD, MPCProblem, Plan, desired_state
 from .rti import RTISolver
 
-__all__ = ["NMPCController", "SOURCES", "DEFAULT_H_OFFSET_M", "level_camera_pixels",
-           "LevelCamera"]
+__all__ = ["NMPCController", "SOURCES", "DEFAULT_H_OFFSET_M", "level_camera_pixels"]
 
 #: where a tick's command came from (the keys of :attr:`NMPCController.counters`)
 SOURCES = ("solver", "shifted_plan", "pid_no_state", "pid_fallback")
@@ -76,84 +73,6 @@ SOURCES = ("solver", "shifted_plan", "pid_no_state", "pid_fallback")
 #: vehicle altitude minus the camera's height above the marker [m]: the AGV's deck (0.30 m,
 #: the marker plane) plus the camera mount 6 cm below the centre of mass (the drawings)
 DEFAULT_H_OFFSET_M = 0.36
-
-
-def level_camera_pixels(uv_px: np.ndarray, R_world_body: np.ndarray, f_px: float,
-                        R_body_cam: np.ndarray = R_BODY_CAM_NOMINAL) -> np.ndarray:
-    """Pixels ``(n, 2)`` [px] the points seen at ``uv_px (n, 2)`` would have in a level camera.
-
-    The level camera has the body camera's mount turned by the body's yaw only:
-    ``R_wv = Rz(psi) R_bc``; a pixel's ray ``d_c = (u/f, v/f, 1)`` is ``R_wb R_bc d_c`` in the
-    world and ``R_wv^T R_wb R_bc d_c`` in the level camera, projected with the same ``f``.
-    (The mount's 6 cm lever arm is neglected: a 0.02 % depth change at 4 m.)
-    """
-    R = np.asarray(R_world_body, dtype=float)
-    psi = math.atan2(R[1, 0], R[0, 0])
-    c, s = math.cos(psi), math.sin(psi)
-    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    Rbc = np.asarray(R_body_cam, dtype=float)
-    M = Rbc.T @ Rz.T @ R @ Rbc                  # camera rays -> level-camera rays
-    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
-    rays = np.column_stack([uv / f_px, np.ones(len(uv))])
-    return project(rays @ M.T, f_px).reshape(-1, 2)
-
-
-class LevelCamera:
-    """The level-camera pixels ``r`` (2n,) and their causal rate ``r_dot`` [px/s] at frame
-    times (the 2-point backward difference of :mod:`pinnvs.measured`), from observations.
-
-    Args:
-        n_points: points used (the marker's first n corners); f_px: focal length [px];
-        max_frame_gap_s: the longest gap between two frames that still gives a rate [s];
-        rate_filter_tau_s: time constant of a first-order filter on the rate [s] (0: the
-            plain difference), as in :class:`pinnvs.measured.ADVSStateEstimator`.
-    """
-
-    def __init__(self, n_points: int, f_px: float, max_frame_gap_s: float = 0.1,
-                 history_s: float = 0.5, rate_hz: float = 50.0, rate_filter_tau_s: float = 0.0):
-        if not rate_filter_tau_s >= 0:
-            raise ValueError(f"rate_filter_tau_s [s] must be >= 0, got {rate_filter_tau_s!r}")
-        self.n, self.f_px, self.max_gap = int(n_points), float(f_px), float(max_frame_gap_s)
-        self.tau = float(rate_filter_tau_s)
-        self._maxlen = int(history_s * rate_hz) + 2
-        self.reset()
-
-    def reset(self) -> None:
-        self._hist: deque = deque(maxlen=self._maxlen)   # (t, R_wb)
-        self._image_t: float | None = None
-        self.r: np.ndarray | None = None
-        self.r_dot: np.ndarray | None = None
-
-    def _R_at(self, t: float) -> np.ndarray:
-        for th, R in reversed(self._hist):
-            if th <= t + 1e-9:
-                return R
-        return self._hist[0][1]
-
-    def update(self, obs: Observation, R_wb: np.ndarray) -> None:
-        self._hist.append((float(obs.t), R_wb))
-        image_t = float(obs.image_t)
-        if self._image_t is not None and image_t <= self._image_t:
-            return                                   # the same frame again: hold
-        uv = np.asarray(obs.uv_px, dtype=float).reshape(-1, 2)
-        seen = bool(obs.visible) and bool(np.all(np.isfinite(uv[:self.n])))
-        if not seen:
-            self.r = self.r_dot = None
-        else:
-            try:
-                r = level_camera_pixels(uv[:self.n], self._R_at(image_t), self.f_px).ravel()
-            except ValueError:                       # a ray above the level camera's horizon
-                r = None
-            dt = math.nan if self._image_t is None else image_t - self._image_t
-            if r is not None and self.r is not None and 0.0 < dt <= self.max_gap:
-                d = (r - self.r) / dt
-                if self.tau > 0.0 and self.r_dot is not None:
-                    d = self.r_dot + (1.0 - math.exp(-dt / self.tau)) * (d - self.r_dot)
-                self.r_dot = d
-            else:
-                self.r_dot = None
-            self.r = r
-        self._image_t = image_t
 
 
 class NMPCController(Controller):
@@ -172,8 +91,9 @@ class NMPCController(Controller):
         tilt_max_rad: tilt limit of the attitude setpoint [rad].
         derivatives: the RTI's model-derivative backend (``"auto"``, ``"compiled"``,
             ``"casadi"``, ``"model"``).
-        rate_filter_tau_s: filter on the level camera's pixel rate [s] (:class:`LevelCamera`;
-            0, the default, for the projected camera; noisier detected corners may want some).
+        rate_filter_tau_s: filter on the level camera's pixel rate [s]
+            (:class:`~pinnvs.measured.ADVSStateEstimator`; 0, the default, for the projected
+            camera; noisier detected corners may want some).
         rate_hz: outer-loop rate [Hz]; the step ``T_s`` is its inverse.
     """
 
@@ -203,16 +123,14 @@ class NMPCController(Controller):
             raise ValueError(f"h_des_m [m] must be > 0, got {self.h_des_m!r}")
         self.tilt_max_rad = float(tilt_max_rad)
         self.estimator = ADVSStateEstimator(self.model.layout.n_points,
-                                            params=self.problem.params)
-        self.level = LevelCamera(self.model.layout.n_points, self.problem.params.camera.f_px,
-                                 rate_hz=self.rate_hz, rate_filter_tau_s=rate_filter_tau_s)
+                                            params=self.problem.params, level_camera=True,
+                                            rate_filter_tau_s=rate_filter_tau_s)
         self.pid = ImagePID(altitude_m=altitude_m, rate_hz=self.rate_hz)
         self.reset()
 
     # --- Controller interface --------------------------------------------------------------
     def reset(self) -> None:
         self.estimator.reset()
-        self.level.reset()
         self.pid.reset()
         if hasattr(self.solver, "reset"):
             self.solver.reset()
@@ -258,10 +176,7 @@ class NMPCController(Controller):
         mujoco.mju_quat2Mat(R_wb, np.asarray(obs.q_wb, dtype=float))
         R_wb = R_wb.reshape(3, 3)
         lay = self.problem.layout
-        self.level.update(obs, R_wb)
-        valid = self.level.r is not None and self.level.r_dot is not None
-        if valid:
-            eta[lay.r], eta[lay.r_dot] = self.level.r, self.level.r_dot
+        valid = self.estimator.valid
         if self._yaw_hold is None:
             self._yaw_hold = float(eta[lay.euler][2])
         rec = {"t": float(obs.t), "N": self.N_now, "J": math.nan, "kappa": math.nan,

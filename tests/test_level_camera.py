@@ -1,0 +1,87 @@
+"""The virtual level camera of the one ADVS state estimator (the state the NMPC uses and the
+learned models' data set D is built on).
+
+Judged against the forward projection of known world points (:func:`pinnvs.camera.world_to_camera`
++ :func:`~pinnvs.camera.project`) by a camera that is level by construction: a different path
+from the estimator's ray rotation.
+"""
+import numpy as np
+import pytest
+
+from pinnvs.augmented import StateLayout
+from pinnvs.camera import level_camera_pixels, project, world_to_camera
+from pinnvs.control.base import Observation
+from pinnvs.frames import R_BODY_CAM_NOMINAL, euler_to_rotmat, rotmat_to_quat
+from pinnvs.measured import ADVSStateEstimator
+
+F_PX = 249.6
+#: a 0.3 m marker 3.5 m below the camera, off centre, turned by 0.4 rad
+C, S = np.cos(0.4), np.sin(0.4)
+CORNERS = np.array([[0.3 + 0.15 * (C * a - S * b), -0.2 + 0.15 * (S * a + C * b), 0.0]
+                    for a, b in ((-1, 1), (1, 1), (1, -1), (-1, -1))])
+P_CAM = np.array([0.0, 0.0, 3.5])
+
+
+def _obs(t, euler, image_t=None):
+    R = euler_to_rotmat(*euler)
+    uv = project(world_to_camera(CORNERS, R, P_CAM, R_BODY_CAM_NOMINAL), F_PX)
+    return Observation(t=t, p_world=P_CAM, v_world=np.zeros(3), q_wb=rotmat_to_quat(R),
+                       w_body=np.zeros(3), uv_px=uv, visible=True,
+                       image_t=t if image_t is None else image_t, range_m=np.nan), uv
+
+
+def test_level_pixels_equal_the_projection_of_a_level_camera():
+    psi = 0.7
+    level = project(world_to_camera(CORNERS, euler_to_rotmat(0.0, 0.0, psi), P_CAM,
+                                    R_BODY_CAM_NOMINAL), F_PX)
+    for phi, theta in ((0.2, -0.1), (-0.3, 0.25), (0.0, 0.0)):
+        obs, raw = _obs(0.0, (phi, theta, psi))
+        got = level_camera_pixels(raw, euler_to_rotmat(phi, theta, psi), F_PX)
+        np.testing.assert_allclose(got, level, atol=1e-9)
+        if phi or theta:     # the raw pixels move by about f * tilt
+            assert np.max(np.abs(raw - level)) > 10.0
+
+
+def test_estimator_level_camera_removes_the_rotation_from_pixels_and_rates():
+    """The vehicle rocks in place: the raw pixels and their rates swing by tens of px and
+    px/s, the level camera's stay fixed and zero (to rounding)."""
+    lay = StateLayout(4)
+    est_raw = ADVSStateEstimator(f_px=F_PX, h_source="marker", marker_size_m=0.3)
+    est_lvl = ADVSStateEstimator(f_px=F_PX, h_source="marker", marker_size_m=0.3, level_camera=True)
+    raw_r, lvl_r, raw_rd, lvl_rd = [], [], [], []
+    for k in range(40):
+        t = 0.02 * k
+        euler = (0.25 * np.sin(2 * np.pi * t), 0.2 * np.cos(3 * t), 0.5)
+        obs, _ = _obs(t, euler)
+        e_raw, e_lvl = est_raw.update(obs), est_lvl.update(obs)
+        raw_r.append(e_raw[lay.r]), lvl_r.append(e_lvl[lay.r])
+        if k:
+            assert est_lvl.valid and est_raw.valid
+            raw_rd.append(e_raw[lay.r_dot]), lvl_rd.append(e_lvl[lay.r_dot])
+    raw_r, lvl_r = np.array(raw_r), np.array(lvl_r)
+    assert np.ptp(raw_r, axis=0).max() > 50.0
+    assert np.ptp(lvl_r, axis=0).max() < 1e-6
+    assert np.abs(np.array(raw_rd)).max() > 100.0
+    assert np.abs(np.array(lvl_rd)).max() < 1e-4
+    # the height from the marker's size uses the raw corners and is right either way
+    assert e_lvl[lay.h] == pytest.approx(3.5, rel=1e-6)
+    assert e_raw[lay.h] == pytest.approx(3.5, rel=1e-6)
+
+
+def test_level_pixels_use_the_attitude_at_the_frame_time():
+    """A frame taken 2 ticks before the observation is turned by the attitude *then*."""
+    est = ADVSStateEstimator(f_px=F_PX, h_source="marker", marker_size_m=0.3, level_camera=True)
+    lay = StateLayout(4)
+    psi = 0.5
+    level = project(world_to_camera(CORNERS, euler_to_rotmat(0.0, 0.0, psi), P_CAM,
+                                    R_BODY_CAM_NOMINAL), F_PX).ravel()
+    eulers = [(0.0, 0.0, psi), (0.1, 0.0, psi), (0.2, -0.1, psi)]
+    for k, e in enumerate(eulers[:2]):
+        est.update(_obs(0.02 * k, e)[0])
+    _, uv_then = _obs(0.02, eulers[1])          # the frame of tick 1, seen at tick 2
+    R2 = euler_to_rotmat(*eulers[2])
+    obs = Observation(t=0.04, p_world=P_CAM, v_world=np.zeros(3), q_wb=rotmat_to_quat(R2),
+                      w_body=np.zeros(3), uv_px=uv_then, visible=True, image_t=0.02,
+                      range_m=np.nan)
+    eta = est.update(obs)
+    np.testing.assert_allclose(eta[lay.r], level, atol=1e-9)
