@@ -6,13 +6,13 @@ import pandas as pd
 import pytest
 
 from pinnvs.diagnose import diagnose
-from pinnvs.diagnose.hidden import AFFECTED_CHANNEL, error_fall, hidden_flight
+from pinnvs.experiments.hidden import AFFECTED_CHANNEL, error_fall, hidden_flight
 from pinnvs.effects.base import REGISTRY
 from pinnvs.logs import FlightLog, LogError, load_log
 
 
 def assert_error_halves(d, hf, ch):
-    """Issue 5's criterion (:attr:`pinnvs.diagnose.hidden.ErrorFall.halved`): the held-out
+    """Issue 5's criterion (:attr:`pinnvs.experiments.hidden.ErrorFall.halved`): the held-out
     error of channel ``ch`` against the simulator's truth at least halves, the log's raw error
     falls, and where the effect stands above the noise floor its error beyond noise halves."""
     fall = error_fall(d, hf, ch)

@@ -3,12 +3,12 @@ import numpy as np
 import pytest
 
 from pinnvs.diagnose import diagnose
-from pinnvs.diagnose.excite import StepHoldController, altitude_steps, excitation_flight
-from pinnvs.diagnose.hidden import EXACT, error_fall, hidden_flight
+from pinnvs.experiments.excite import StepHoldController, altitude_steps, excitation_flight
+from pinnvs.experiments.hidden import EXACT, error_fall, hidden_flight
 
 
 def assert_error_halves(d, hf, ch):
-    """As in test_diagnose (:attr:`pinnvs.diagnose.hidden.ErrorFall.halved`)."""
+    """As in test_diagnose (:attr:`pinnvs.experiments.hidden.ErrorFall.halved`)."""
     fall = error_fall(d, hf, ch)
     assert fall.halved, f"{fall}\n{d.table()}"
 
@@ -101,7 +101,7 @@ def test_clean_excitation_flight_flags_nothing():
 
 
 def test_speed_sweep_tells_linear_from_quadratic_drag_where_constant_speed_cannot():
-    from pinnvs.diagnose.excite import SpeedSweepController
+    from pinnvs.experiments.excite import SpeedSweepController
     for name, seed in (("linear_drag", 100), ("quadratic_drag", 101)):
         hf = hidden_flight(seed, names=[name], **excitation_flight("drag", 20, seed))
         sp = np.linalg.norm(hf.log.v_world[:, :2], axis=1)

@@ -17,8 +17,8 @@ import pytest
 
 from pinnvs.control.pid import DEFAULT_POSITION_GAINS
 from pinnvs.diagnose import diagnose, prepare
-from pinnvs.diagnose.excite import DoubletController, excitation_flight
-from pinnvs.diagnose.hidden import hidden_flight
+from pinnvs.experiments.excite import DoubletController, excitation_flight
+from pinnvs.experiments.hidden import hidden_flight
 from pinnvs.effects.base import REGISTRY
 from pinnvs.effects.catalog import (GaussianDisturbance, GroundEffect, MotorLag, MotorSpeedLag,
                                     PropellerElasticity, ThrustScale, rotor_speed_lag_step)

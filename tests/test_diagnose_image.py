@@ -8,8 +8,8 @@ from pinnvs.camera import project
 from pinnvs.diagnose import diagnose
 from pinnvs.diagnose.compare import residuals, rms
 from pinnvs.diagnose.data import prepare
-from pinnvs.diagnose.excite import excitation_flight
-from pinnvs.diagnose.hidden import EXACT, hidden_flight
+from pinnvs.experiments.excite import excitation_flight
+from pinnvs.experiments.hidden import EXACT, hidden_flight
 from pinnvs.diagnose.models import NominalModel
 from pinnvs.effects.catalog import rotation_xyz
 from pinnvs.effects.image_motion import (feature_accel_derivative, marker_centre_px,

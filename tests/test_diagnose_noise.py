@@ -7,8 +7,8 @@ from pinnvs.diagnose import diagnose
 from pinnvs.diagnose.data import (channel_floor, integrated_residual, prepare, rate_noise,
                                   robust_noise_sigma, smooth, smoothed_rate_floor,
                                   smoothing_window)
-from pinnvs.diagnose.excite import excitation_flight
-from pinnvs.diagnose.hidden import AFFECTED_CHANNEL, EKF_LIKE, error_fall, hidden_flight
+from pinnvs.experiments.excite import excitation_flight
+from pinnvs.experiments.hidden import AFFECTED_CHANNEL, EKF_LIKE, error_fall, hidden_flight
 
 DT = 0.02                                   # 50 Hz
 

@@ -26,7 +26,7 @@ from PIL import Image
 
 from pinnvs.cli import main
 from pinnvs.diagnose import diagnose, plots
-from pinnvs.diagnose.hidden import hidden_flight
+from pinnvs.experiments.hidden import hidden_flight
 from pinnvs.diagnose.report import render_html, report_figures, write_report
 from pinnvs.frames import rotmat_to_quat
 from pinnvs.logs import IMAGE_COLUMNS, FlightLog, load_log
@@ -314,7 +314,7 @@ def test_error_fall_bars_and_notebook_display():
     """The three-measure bars (chapter 10) from an ErrorFall written here: bar heights are the
     numbers given, the floor is drawn, the y-axis has the channel's unit; every plotting
     function's figure shows itself in a notebook as a PNG (``_repr_png_``, no pyplot)."""
-    from pinnvs.diagnose.hidden import ErrorFall
+    from pinnvs.experiments.hidden import ErrorFall
     fall = ErrorFall("rotational", raw_before=0.4, raw_after=0.1, floor=0.08,
                      beyond_before=0.39, beyond_after=0.06, true_before=0.38, true_after=0.01)
     fig = plots.plot_error_fall(fall)

@@ -11,7 +11,7 @@ angular acceleration ``(w_k+1 - w_k) / dt``; the logged command is held (thrust)
 import numpy as np
 import pytest
 
-from pinnvs.diagnose.excite import excitation_flight
+from pinnvs.experiments.excite import excitation_flight
 from pinnvs.effects.catalog import (GroundEffect, LinearDrag, MotorLag, QuadraticDrag,
                                     ThrustScale, TorqueBias, VerticalForce, Wind)
 from pinnvs.frames import quat_to_rotmat

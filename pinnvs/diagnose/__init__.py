@@ -7,8 +7,11 @@
 * :mod:`.models`: the model interface (:class:`Model`), :class:`NominalModel`,
   :class:`AugmentedModel`;
 * :mod:`.achievable`: were the logged commands achievable (rotor thrusts in [0, f_max])?
-* :mod:`.verdict`: explained, partly unexplained, or not explained by the catalog;
-* :mod:`.hidden`: flights with hidden effects (tests and chapter 10).
+* :mod:`.verdict`: explained, partly unexplained, or not explained by the catalog.
+
+The simulated flights with hidden effects that the tests and chapter 10 diagnose are
+experiments, not diagnosis: :mod:`pinnvs.experiments.hidden` and
+:mod:`pinnvs.experiments.excite`.
 
 Logs from elsewhere: a PX4 ULog is read by :mod:`pinnvs.px4.ulog` (``diagnose flight.ulg``).
 """

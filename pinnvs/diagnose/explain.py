@@ -186,7 +186,7 @@ class Diagnosis:
     def errors_on(self, log: FlightLog) -> tuple[dict[str, float], dict[str, float]]:
         """Held-out RMS one-step errors ``(before, after)`` of this diagnosis's two models on
         another log of the same flight (same rows, same smoothing): e.g. the simulator's
-        exact states (:attr:`pinnvs.diagnose.hidden.HiddenFlight.truth`), to see how much of
+        exact states (:attr:`pinnvs.experiments.hidden.HiddenFlight.truth`), to see how much of
         the model's error the effects removed, without the log's measurement noise."""
         if len(log.data) != len(self.data) + 1:
             raise ValueError(f"the log has {len(log.data)} rows; this diagnosis was made on "

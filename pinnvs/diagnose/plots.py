@@ -1,7 +1,7 @@
 """Figures of a diagnosis: one set for the HTML report, chapter 10 and notebooks.
 
 Every function takes a :class:`~pinnvs.diagnose.explain.Diagnosis` (or an
-:class:`~pinnvs.diagnose.hidden.ErrorFall`) and returns a :class:`matplotlib.figure.Figure`
+:class:`~pinnvs.experiments.hidden.ErrorFall`) and returns a :class:`matplotlib.figure.Figure`
 made without pyplot (:class:`DiagnosisFigure`: no global state; in a notebook the returned
 figure shows itself once, in a script ``fig.savefig(path)``), about 10 in wide (1000 px at the report's 100 dpi), with a
 legend and a unit on every axis:
@@ -404,7 +404,7 @@ def plot_before_after(d, channels: Sequence[str] | None = None) -> Figure:
 
 def plot_error_fall(fall, title: str | None = None) -> Figure:
     """Bars of the three measures of one channel's held-out error
-    (:class:`~pinnvs.diagnose.hidden.ErrorFall`): raw, beyond the noise floor, and against
+    (:class:`~pinnvs.experiments.hidden.ErrorFall`): raw, beyond the noise floor, and against
     the simulator's exact states, before and after; the held-out floor dotted."""
     ch = ERROR_CHANNELS.get(fall.channel, (fall.channel, fall.channel))[0]
     unit = CHANNEL_LABELS.get(ch, ("", "-", ()))[1]

@@ -219,7 +219,7 @@ class Wind(Effect):
     undetermined_hint: ClassVar[str] = (
         "the drag inside the wind (and so the wind speed) needs a flight whose ground speed "
         "varies -- drag grows with the air-relative velocity, the wind force does not: the "
-        "speed sweep, pinnvs.diagnose.excite.excitation_flight('drag')")
+        "speed sweep, pinnvs.experiments.excite.excitation_flight('drag')")
     #: parameters the fit does not estimate (reported as undetermined, never as 0)
     unfitted: ClassVar[tuple[str, ...]] = ("vz",)
 

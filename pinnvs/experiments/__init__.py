@@ -6,7 +6,9 @@
 * :mod:`pinnvs.experiments.runner` -- spec -> model -> flight -> metrics (cached);
 * :mod:`pinnvs.experiments.sweep` -- many specs on Dask, resumable;
 * :mod:`pinnvs.experiments.paper` -- the paper's grids and printed numbers, and its arithmetic;
-* :mod:`pinnvs.experiments.cli` -- ``python -m pinnvs reproduce``.
+* :mod:`pinnvs.experiments.cli` -- ``python -m pinnvs reproduce``;
+* :mod:`pinnvs.experiments.hidden` -- simulated flights with hidden effects, for the diagnosis;
+* :mod:`pinnvs.experiments.excite` -- the flights that excite them (steps, low hovers, sweeps).
 
 Nothing is imported here, so that ``import pinnvs.experiments.metrics`` stays light.
 """

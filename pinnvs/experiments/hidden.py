@@ -80,7 +80,7 @@ AFFECTED_CHANNEL: dict[str, str] = {
     "motor_lag": "translational", "ground_effect": "translational",
     "torque_bias": "rotational", "camera_focal": "pixel", "camera_tilt": "pixel"}
 
-#: effect name -> the excitation flight (:func:`pinnvs.diagnose.excite.excitation_flight`
+#: effect name -> the excitation flight (:func:`pinnvs.experiments.excite.excitation_flight`
 #: kind) that tells it apart; an effect not listed is excited by the default lemniscate.
 EXCITING_FLIGHT: dict[str, str] = {"linear_drag": "drag", "quadratic_drag": "drag",
                                    "thrust_scale": "motor_lag", "vertical_force": "motor_lag",
