@@ -249,6 +249,23 @@ def test_write_text_atomic_leaves_the_old_file_on_failure(tmp_path):
     assert p.read_text() == "old" and sorted(x.name for x in tmp_path.iterdir()) == ["a.json"]
 
 
+def test_write_text_atomic_gives_the_umask_permissions_not_0600(tmp_path):
+    """``--json`` results are written through ``logs.write_text_atomic`` (one function,
+    :mod:`pinnvs.atomic`): the file gets the user's usual permissions (mkstemp alone leaves
+    0600, unreadable to the group that shares the results); a replaced file too."""
+    import os
+    from pinnvs.logs import write_text_atomic
+    old = os.umask(0o022)
+    try:
+        p = write_text_atomic(tmp_path / "r.json", "{}")
+        assert (p.stat().st_mode & 0o777) == 0o644
+        os.umask(0o002)
+        write_text_atomic(p, "{}")
+        assert (p.stat().st_mode & 0o777) == 0o664
+    finally:
+        os.umask(old)
+
+
 def test_broken_pipe_exits_quietly():
     import subprocess
     import sys
