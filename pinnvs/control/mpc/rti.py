@@ -45,7 +45,7 @@ from scipy.linalg import lapack
 from .codegen import StageDerivatives
 from .problem import MPCProblem, Plan
 
-__all__ = ["RTISolver", "condense", "forward_sensitivities", "box_qp"]
+__all__ = ["RTISolver", "condense", "forward_sensitivities", "box_qp", "block_map", "blas_pointers"]
 
 
 def forward_sensitivities(A: np.ndarray, B: np.ndarray, d: np.ndarray, P_out=None
@@ -67,21 +67,134 @@ def forward_sensitivities(A: np.ndarray, B: np.ndarray, d: np.ndarray, P_out=Non
 
 
 @lru_cache(maxsize=1)
-def _c_condense():
-    """The compiled backward pass (``condense.c`` beside this file), or None."""
+def _c_lib():
+    """The compiled kernels of ``condense.c`` beside this file (a ``ctypes.CDLL``), or None."""
     from .codegen import _compile
 
     path = Path(__file__).with_name("condense.c")
     if not path.exists():          # an install without the C source: NumPy does it
         return None
-    src = path.read_text()
-    lib = _compile(src, "pinnvs_condense", (("-O3", "-march=native"), ("-O2",)))
+    lib = _compile(path.read_text(), "pinnvs_condense", (("-O3", "-march=native"), ("-O2",)))
     if lib is None:
         return None
-    f = ctypes.CDLL(str(lib)).pinnvs_condense_bwd
-    f.restype = None
-    f.argtypes = [ctypes.c_int] * 3 + [ctypes.c_void_p] * 10
-    return f
+    dll = ctypes.CDLL(str(lib))
+    dll.pinnvs_condense_bwd.restype = None
+    dll.pinnvs_condense_bwd.argtypes = [ctypes.c_int] * 3 + [ctypes.c_void_p] * 10
+    dll.pinnvs_rti_qp.restype = ctypes.c_int
+    dll.pinnvs_rti_qp.argtypes = [ctypes.c_void_p]
+    dll.pinnvs_rti_work_size.restype = ctypes.c_long
+    dll.pinnvs_rti_work_size.argtypes = [ctypes.c_int] * 4
+    return dll
+
+
+def _c_condense():
+    """The compiled backward pass of :func:`condense`, or None."""
+    lib = _c_lib()
+    return None if lib is None else lib.pinnvs_condense_bwd
+
+
+@lru_cache(maxsize=1)
+def blas_pointers() -> dict | None:
+    """Function pointers of SciPy's BLAS/LAPACK (``dgemm``, ``dpotrf``, ``dpotrs``: the
+    OpenBLAS NumPy and SciPy use) from ``scipy.linalg.cython_blas`` / ``cython_lapack``'s
+    exported capsules, for C code that calls them without linking; None where unavailable."""
+    try:
+        from scipy.linalg import cython_blas, cython_lapack
+
+        name = ctypes.pythonapi.PyCapsule_GetName
+        name.restype, name.argtypes = ctypes.c_char_p, [ctypes.py_object]
+        ptr = ctypes.pythonapi.PyCapsule_GetPointer
+        ptr.restype, ptr.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.c_char_p]
+        out = {}
+        for mod, f in ((cython_blas, "dgemm"), (cython_lapack, "dpotrf"),
+                       (cython_lapack, "dpotrs")):
+            cap = mod.__pyx_capi__[f]
+            out[f] = ptr(cap, name(cap))
+        return out if all(out.values()) else None
+    except (ImportError, AttributeError, KeyError, ValueError):
+        return None
+
+
+class _RTIArgs(ctypes.Structure):
+    """``rti_args`` of ``condense.c`` (same order)."""
+
+    _fields_ = ([(k, ctypes.c_int) for k in ("N", "nx", "nu", "nb", "nblk", "max_iter")]
+                + [("reg", ctypes.c_double), ("tol", ctypes.c_double)]
+                + [(k, ctypes.c_void_p) for k in (
+                    "J", "F", "Xbar", "Ubar", "eta_d", "u_ref", "wx", "wu", "Q", "R", "x_idx",
+                    "x_lo", "x_hi", "rho_x", "u_lo", "u_hi", "blk", "X", "U", "out", "P", "c",
+                    "Wx", "qx", "H", "h", "work", "iwork", "dgemm", "dpotrf", "dpotrs")])
+
+
+def block_map(N: int, blocks) -> np.ndarray | None:
+    """The block of each of ``N`` stages for move blocking: ``blocks`` None (no blocking), a
+    number of blocks (as equal as they divide, the longer ones last) or the block lengths
+    (summing to ``N``). Returns ``blk (N,)`` (non-decreasing from 0 by steps of 0 or 1), or
+    None when every stage is its own block."""
+    if blocks is None:
+        return None
+    if np.isscalar(blocks):
+        nb = int(blocks)
+        if nb < 1:
+            raise ValueError(f"move blocking needs >= 1 block, got {blocks!r}")
+        if nb >= N:
+            return None
+        return (np.arange(N) * nb // N).astype(np.intc)
+    lengths = np.asarray(blocks, dtype=int).ravel()
+    if lengths.size == 0 or np.any(lengths < 1) or lengths.sum() != N:
+        raise ValueError(f"block lengths must be >= 1 and sum to the horizon N = {N}, got "
+                         f"{lengths.tolist()}")
+    if lengths.size == N:
+        return None
+    return np.repeat(np.arange(lengths.size), lengths).astype(np.intc)
+
+
+class _QPKernel:
+    """One RTI's QP part in one C call (``pinnvs_rti_qp``) for a horizon ``N`` (and a move
+    blocking ``blk``), with every buffer allocated once."""
+
+    def __init__(self, lib, blas: dict, p: MPCProblem, N: int, blk, reg: float,
+                 tol: float = 1e-9, max_iter: int = 50):
+        nx, nu = p.nx, p.nu
+        nblk = N if blk is None else int(blk[-1]) + 1
+        nV = nblk * nu
+        self.N, self.nV, self.blk = N, nV, blk
+        wx, wu = p.weights(N)
+        f = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
+        self._keep = {
+            "wx": f(wx), "wu": f(wu), "Q": f(p.Q), "R": f(p.R), "u_ref": f(p.u_hover),
+            "x_idx": np.ascontiguousarray(p.x_idx, dtype=np.intc), "x_lo": f(p.x_lo),
+            "x_hi": f(p.x_hi), "rho_x": f(p.rho_x), "u_lo": f(p.u_lo), "u_hi": f(p.u_hi),
+            "out": np.zeros(3), "P": np.zeros((N + 1, nx, nV)), "c": np.zeros((N + 1, nx)),
+            "Wx": np.zeros((N, nx)), "qx": np.zeros((N, nx)), "H": np.zeros((nV, nV)),
+            "h": np.zeros(nV), "work": np.zeros(lib.pinnvs_rti_work_size(N, nx, nu, nblk)),
+            "iwork": np.zeros(2 * nV, dtype=np.intc)}
+        if blk is not None:
+            self._keep["blk"] = np.ascontiguousarray(blk, dtype=np.intc)
+        a = self.args = _RTIArgs(N=N, nx=nx, nu=nu, nb=len(p.x_idx), nblk=nblk,
+                                 max_iter=int(max_iter), reg=float(reg), tol=float(tol))
+        for k, v in self._keep.items():
+            setattr(a, k, v.ctypes.data)
+        a.dgemm, a.dpotrf, a.dpotrs = blas["dgemm"], blas["dpotrf"], blas["dpotrs"]
+        self.out = self._keep["out"]
+        self._fn = lib.pinnvs_rti_qp
+        self._ref = ctypes.byref(a)
+        self.nx, self.nu = nx, nu
+
+    def __call__(self, F, J, X_bar, U_bar, eta_d):
+        """``(X, U, J, slack_max, factorisations)`` of one Gauss-Newton step (C-contiguous
+        float64 inputs: ``F (N, nx)``, ``J (N, nx, nx+nu)``, ``X_bar (N+1, nx)``,
+        ``U_bar (N, nu)``, ``eta_d (nx,)``); ``factorisations`` -1 if the condensed Hessian
+        was not positive definite."""
+        a = self.args
+        X = np.empty_like(X_bar)
+        U = np.empty_like(U_bar)
+        a.J, a.F, a.Xbar, a.Ubar = J.ctypes.data, F.ctypes.data, X_bar.ctypes.data, \
+            U_bar.ctypes.data
+        a.eta_d, a.X, a.U = eta_d.ctypes.data, X.ctypes.data, U.ctypes.data
+        nfac = self._fn(self._ref)
+        o = self.out
+        return X, U, float(o[0]), float(o[1]), nfac
 
 
 def condense(A: np.ndarray, B: np.ndarray, d: np.ndarray, Wx: np.ndarray, qx: np.ndarray,
@@ -208,17 +321,35 @@ class RTISolver:
 
     Args:
         problem: the optimal-control problem.
-        derivatives: :class:`~.codegen.StageDerivatives` backend, ``"auto"`` (compiled C when
-            a compiler is there), ``"compiled"`` or ``"casadi"``.
+        derivatives: :class:`~.codegen.StageDerivatives` backend, ``"auto"`` (the model's own
+            C kernel where there is one, else compiled C when a compiler is there),
+            ``"kernel"``, ``"compiled"``, ``"casadi"`` or ``"model"``.
         regularisation: added to the condensed Hessian's diagonal (relative to its largest
             entry) to keep it positive definite on flat directions.
+        qp: ``"auto"`` (the QP part in one C call, ``pinnvs_rti_qp`` of ``condense.c``, when it
+            builds and SciPy's BLAS pointers are there, else NumPy), ``"c"`` or ``"numpy"``
+            (:func:`condense` + :func:`box_qp`, the reference the C path is tested against).
+        blocks: move blocking: None (every stage its own input, the default), a number of
+            blocks or the block lengths (:func:`block_map`); the inputs of a block are one
+            value, so the QP has ``blocks * nu`` variables instead of ``N * nu``.
     """
 
     def __init__(self, problem: MPCProblem, derivatives: str = "auto",
-                 regularisation: float = 1e-10):
+                 regularisation: float = 1e-10, qp: str = "auto", blocks=None):
+        if qp not in ("auto", "c", "numpy"):
+            raise ValueError(f"qp must be 'auto', 'c' or 'numpy', got {qp!r}")
         self.problem = problem
         self.derivs = StageDerivatives(problem.model, problem.T_s, derivatives)
         self.regularisation = float(regularisation)
+        self.blocks = blocks
+        block_map(problem.N, blocks)            # a bad blocking is an error now, not later
+        lib, blas = (_c_lib(), blas_pointers()) if qp != "numpy" else (None, None)
+        if qp == "c" and (lib is None or blas is None):
+            raise RuntimeError("the C QP kernel could not be built (no compiler, or no "
+                               "SciPy BLAS pointers); use qp='numpy'")
+        self._c = (lib, blas) if lib is not None and blas is not None else None
+        self.qp = "c" if self._c is not None else "numpy"
+        self._kernels: dict = {}
         self.reset()
 
     def reset(self) -> None:
@@ -231,14 +362,45 @@ class RTISolver:
             bufs[N] = np.zeros((N + 1, self.problem.nx, N * self.problem.nu))
         return bufs[N]
 
+    def _kernel(self, N: int) -> _QPKernel:
+        k = self._kernels.get(N)
+        if k is None:
+            k = self._kernels[N] = _QPKernel(*self._c, self.problem, N,
+                                             block_map(N, self.blocks), self.regularisation)
+        return k
+
+    def _blocked_warm(self, U_bar: np.ndarray) -> np.ndarray:
+        """With move blocking, each stage's warm input is its block's first stage's (so the
+        linearisation point is a blocked plan and the step keeps it blocked)."""
+        blk = block_map(U_bar.shape[0], self.blocks)
+        if blk is None:
+            return U_bar
+        first = np.searchsorted(blk, blk)       # first stage of each stage's block
+        return np.ascontiguousarray(U_bar[first])
+
     # --- one Gauss-Newton SQP step ---------------------------------------------------------
     def iterate(self, X_bar: np.ndarray, U_bar: np.ndarray, eta_d: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, dict]:
         """One Gauss-Newton step from ``(X_bar (N+1, nx), U_bar (N, nu))`` with ``X_bar[0]``
-        the measured state; returns the new ``(X, U)`` and facts (QP factorisations)."""
-        p = self.problem
+        the measured state; returns the new ``(X, U)`` and facts (QP factorisations; with the
+        C path also ``J`` and ``slack_max`` of the new plan)."""
+        X_bar = np.ascontiguousarray(X_bar, dtype=float)
+        U_bar = self._blocked_warm(np.ascontiguousarray(U_bar, dtype=float))
+        eta_d = np.ascontiguousarray(eta_d, dtype=float)
         N = U_bar.shape[0]
         Fx, J = self.derivs(X_bar[:N], U_bar)
+        if self._c is not None:
+            X, U, cost, slack, nfac = self._kernel(N)(Fx, J, X_bar, U_bar, eta_d)
+            if nfac < 0:
+                raise np.linalg.LinAlgError("the condensed Hessian is not positive definite")
+            return X, U, {"qp_factorisations": nfac, "J": cost, "slack_max": slack}
+        if block_map(N, self.blocks) is not None:
+            return self._iterate_blocked_numpy(X_bar, U_bar, eta_d, Fx, J)
+        return self._iterate_numpy(X_bar, U_bar, eta_d, Fx, J)
+
+    def _iterate_numpy(self, X_bar, U_bar, eta_d, Fx, J):
+        p = self.problem
+        N = U_bar.shape[0]
         nx = p.nx
         A, B = J[:, :, :nx], J[:, :, nx:]
         d = Fx - X_bar[1:]
@@ -251,16 +413,7 @@ class RTISolver:
         # (computed after condensing; the Hessian term needs the active set first)
         sens = forward_sensitivities(A, B, d, self._P_buffer(N))
         c = sens[0]
-        Xhat = X_bar[1:] + c[1:]
-        Xb = Xhat[:, p.x_idx]
-        over, under = Xb > p.x_hi, Xb < p.x_lo
-        if np.any(over) or np.any(under):
-            act = (over | under) * p.rho_x
-            bound = np.where(over, p.x_hi, p.x_lo)
-            Wx = Wx.copy()
-            Wx[:, p.x_idx] += act
-            qx = qx.copy()
-            qx[:, p.x_idx] += act * (X_bar[1:, p.x_idx] - bound)
+        Wx, qx = self._soft_box(X_bar, c, Wx, qx)
         H, h, c, P = condense(A, B, d, Wx, qx, Wu, qu, sens)
         if self.regularisation:
             H[np.diag_indices_from(H)] += self.regularisation * float(np.abs(H).max())
@@ -271,6 +424,58 @@ class RTISolver:
         U = np.minimum(np.maximum(U, p.u_lo), p.u_hi)   # round-off only
         X = X_bar.copy()
         X[1:] += c[1:] + P[1:] @ dU
+        return X, U, {"qp_factorisations": nfac}
+
+    def _soft_box(self, X_bar, c, Wx, qx):
+        """The soft state box's Gauss-Newton terms at the linearised prediction ``X_bar + c``
+        (its active set): ``(Wx, qx)`` with ``rho`` added on the violated components."""
+        p = self.problem
+        Xb = (X_bar[1:] + c[1:])[:, p.x_idx]
+        over, under = Xb > p.x_hi, Xb < p.x_lo
+        if np.any(over) or np.any(under):
+            act = (over | under) * p.rho_x
+            bound = np.where(over, p.x_hi, p.x_lo)
+            Wx = Wx.copy()
+            Wx[:, p.x_idx] += act
+            qx = qx.copy()
+            qx[:, p.x_idx] += act * (X_bar[1:, p.x_idx] - bound)
+        return Wx, qx
+
+    def _iterate_blocked_numpy(self, X_bar, U_bar, eta_d, Fx, J):
+        """The move-blocked step in NumPy: the dense sensitivities ``P`` times the blocking
+        matrix ``E`` (``dU = E dV``), ``H = E' (G' W G + W_u) E`` (the reference of the C
+        path's blocked condensing)."""
+        p = self.problem
+        N, nx, nu = U_bar.shape[0], p.nx, p.nu
+        blk = block_map(N, self.blocks)
+        nb = int(blk[-1]) + 1
+        A, B = J[:, :, :nx], J[:, :, nx:]
+        d = Fx - X_bar[1:]
+        wx, wu = p.weights(N)
+        Wx = wx[:, None] * p.Q[None, :]
+        qx = Wx * (X_bar[1:] - eta_d)
+        Wu = wu[:, None] * p.R[None, :]
+        qu = Wu * (U_bar - p.u_hover)
+        c, P = forward_sensitivities(A, B, d)
+        Wx, qx = self._soft_box(X_bar, c, Wx, qx)
+        E = np.kron(np.eye(nb)[blk], np.eye(nu))               # (N nu, nb nu)
+        G = P[1:].reshape(N * nx, N * nu) @ E
+        H = G.T @ (Wx.ravel()[:, None] * G) + E.T @ (Wu.ravel()[:, None] * E)
+        h = G.T @ (qx + Wx * c[1:]).ravel() + E.T @ qu.ravel()
+        if self.regularisation:
+            H[np.diag_indices_from(H)] += self.regularisation * float(np.abs(H).max())
+        lo = (p.u_lo[None, :] - U_bar).ravel()
+        hi = (p.u_hi[None, :] - U_bar).ravel()
+        lb = np.full(nb * nu, -np.inf)
+        ub = np.full(nb * nu, np.inf)
+        col = (blk[:, None] * nu + np.arange(nu)).ravel()
+        np.maximum.at(lb, col, lo)
+        np.minimum.at(ub, col, hi)
+        dV, nfac = box_qp(H, h, lb, ub)
+        dU = E @ dV
+        U = np.minimum(np.maximum(U_bar + dU.reshape(N, nu), p.u_lo), p.u_hi)
+        X = X_bar.copy()
+        X[1:] += c[1:] + (G @ dV).reshape(N, nx)
         return X, U, {"qp_factorisations": nfac}
 
     def solve(self, eta0, eta_d, N: int | None = None, warm: Plan | None = None,
@@ -287,15 +492,21 @@ class RTISolver:
         try:
             for _ in range(int(iters)):
                 X, U, info = self.iterate(X, U, eta_d)
-            ok = bool(np.all(np.isfinite(X)) and np.all(np.isfinite(U)))
+            if "J" in info:            # the C path judged the plan already (Eq. 20, slack)
+                J, slack = info.pop("J"), info.pop("slack_max")
+                ok = math.isfinite(J)   # J sums every X[1:] and U entry: finite iff they are
+            else:
+                ok = bool(np.all(np.isfinite(X)) and np.all(np.isfinite(U)))
+                J = p.cost(X, U, eta_d) if ok else math.nan
+                slack = p.slack(X) if ok else math.nan
         except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
-            ok, info = False, {"error": f"{type(exc).__name__}: {exc}"}
+            ok, info, J, slack = False, {"error": f"{type(exc).__name__}: {exc}"}, math.nan, \
+                math.nan
         wall = time.perf_counter() - t0
-        J = p.cost(X, U, eta_d) if ok else math.nan
         if not math.isfinite(J):
             ok = False
         info.update({"wall_s": wall, "solver": "rti", "iters": int(iters)})
-        return Plan(X, U, J, p.slack(X) if ok else math.nan, ok, info)
+        return Plan(X, U, J if ok else math.nan, slack if ok else math.nan, ok, info)
 
     def step(self, eta0, eta_d, N: int | None = None) -> Plan:
         """One RTI from the shifted stored plan (hover at the first call); stores the result
