@@ -46,7 +46,7 @@ import mujoco  # noqa: E402
 
 from ..camera import marker_corners_world  # noqa: E402
 from ..effects.base import CameraTruth, Effect, TruthState  # noqa: E402
-from ..frames import R_BODY_CAM_NOMINAL, rotmat_to_quat  # noqa: E402
+from ..frames import R_BODY_CAM_NOMINAL, euler_to_quat, rotmat_to_quat  # noqa: E402
 from ..params import LOOP_RATES, TABLE_I, MultirotorParams  # noqa: E402
 from .mixer import allocation_matrix, mix  # noqa: E402
 from .scene import GEOMETRY, SceneGeometry, build_model, marker_corners_marker_m  # noqa: E402
@@ -326,9 +326,11 @@ class Plant:
         self.reset()
 
     # -- setup -----------------------------------------------------------------------------
-    def reset(self, p_world=(0.0, 0.0, 4.0), yaw_rad: float = 0.0, v_world=(0.0, 0.0, 0.0)
-              ) -> None:
-        """Start a flight: pose, velocity, zero body rate, rotors at hover thrust, t = 0."""
+    def reset(self, p_world=(0.0, 0.0, 4.0), yaw_rad: float = 0.0, v_world=(0.0, 0.0, 0.0),
+              euler_rad=None, w_body_radps=(0.0, 0.0, 0.0)) -> None:
+        """Start a flight: pose, velocity, body rate (zero by default), rotors at hover thrust,
+        t = 0. ``euler_rad`` (roll, pitch, yaw, Z-Y-X) [rad], when given, replaces ``yaw_rad``;
+        ``w_body_radps`` is the body rate (FLU) [rad/s]."""
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         self._agv_cache = None
@@ -341,8 +343,12 @@ class Plant:
         self._est_err: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._est_err_t = 0.0
         d.qpos[0:3] = p_world
-        d.qpos[3:7] = [math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)]
+        if euler_rad is None:
+            d.qpos[3:7] = [math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)]
+        else:
+            d.qpos[3:7] = euler_to_quat(*(float(a) for a in euler_rad))
         d.qvel[0:3] = v_world
+        d.qvel[3:6] = w_body_radps
         self.rotor_thrust_N = mix(self.params.hover_thrust_N, np.zeros(3), self.params)
         self.thrust_cmd_N = self.params.hover_thrust_N
         # each actuator effect's own previous output (its state), hover thrust at the start

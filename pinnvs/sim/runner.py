@@ -127,7 +127,9 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
         camera_hz: float | None = None, start_offset_m=(0.0, 0.0),
         start_yaw_rad: float = 0.0, true_params: MultirotorParams | None = None,
         keep_images: int = 0, estimator_noise: EstimatorNoise | None = None,
-        target_noise: TargetOdometryNoise | None = None, truth: bool = False) -> FlightLog:
+        target_noise: TargetOdometryNoise | None = None, truth: bool = False,
+        start_v_world_mps=(0.0, 0.0, 0.0), start_tilt_rad=(0.0, 0.0),
+        start_w_body_radps=(0.0, 0.0, 0.0)) -> FlightLog:
     """Fly one closed-loop flight in the MuJoCo simulator and return its log.
 
     Args:
@@ -159,6 +161,9 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
             flight and every other column are unchanged (default: exact).
         start_offset_m: vehicle's horizontal start offset from the AGV (x, y) [m].
         start_yaw_rad: vehicle's start yaw [rad].
+        start_v_world_mps: vehicle's start velocity (world) [m/s].
+        start_tilt_rad: vehicle's start roll and pitch (Z-Y-X, with ``start_yaw_rad``) [rad].
+        start_w_body_radps: vehicle's start body rate (FLU) [rad/s].
         true_params: the simulated vehicle if it differs from the nominal one (e.g. a mass
             mismatch); default ``params``.
         keep_images: keep the first this-many rendered frames in ``log.images`` (rendered).
@@ -197,7 +202,12 @@ def fly(trajectory: str | Trajectory = "lemniscate", radius_m: float = 1.0,
     rate_ctrl = RateController(params, rates)
     x0, y0 = path.position(0.0)
     plant.reset(p_world=(x0 + start_offset_m[0], y0 + start_offset_m[1], altitude_m),
-                yaw_rad=start_yaw_rad)
+                v_world=tuple(float(v) for v in start_v_world_mps),
+                yaw_rad=start_yaw_rad,
+                euler_rad=(None if not any(start_tilt_rad) else   # level: as before, exactly
+                           (float(start_tilt_rad[0]), float(start_tilt_rad[1]),
+                            float(start_yaw_rad))),
+                w_body_radps=tuple(float(w) for w in start_w_body_radps))
     ctrl.reset()
     att.reset()
     rate_ctrl.reset()
