@@ -7,11 +7,19 @@
 2. The same sequence of states replayed through a fresh real-time iteration and through IPOPT
    (exact Hessian, tol 1e-8, each warm-started from its own shifted previous solution), per
    step, side by side: median / p99 / mean and the ratios.
-3. The same replay with a model of the learned models' size: the nominal model plus a tanh
-   MLP residual 30 -> 64 -> 64 -> 24 (random weights, scaled small; its Jacobians batched in
-   NumPy from the weights, the fastest path the notes measured): a stand-in until the PINN
-   lands, for the speed target of the ROADMAP (median <= 0.5 ms, p99 <= 1.5 ms, >= 100x IPOPT).
-4. Table VI: our "proposed" row (mean, median, p99 of the controller update during the flight)
+3. The same replay with a learned model of the results' size: a PINN (:class:`pinnvs.learn.PINN`,
+   64-64 tanh, the flow-map form) trained briefly on synthetic P and D (:func:`bench_pinn`; its
+   weights a trained network's, not random), its flow map and Jacobians in the C kernel of
+   ``model_kernels.c`` (weights as data). For both models, side by side on the same states:
+   the real-time iteration as it runs now (one C call for the QP part, ``pinnvs_rti_qp``), the
+   same with move blocking (8 blocks), the path before (the QP in NumPy, ``qp="numpy"``, the
+   PINN's Jacobians by NumPy), and IPOPT; where the RTI's time goes (the model's F and J, the
+   C kernel's phases, the Python around them); the targets of the ROADMAP (median <= 0.5 ms,
+   p99 <= 1.5 ms, >= 100x IPOPT).
+4. Per-model build cost of the model's derivatives (``StageDerivatives``, fresh models of each
+   kind: PINN, data-driven, KNODE, GP): the weights are data of a kernel compiled once, so a new
+   model costs seconds (the nominal physics is compiled once per nominal model).
+5. Table VI: our "proposed" row (mean, median, p99 of the controller update during the flight)
    beside the paper's Jetson Nano numbers, and the two baselines flown on the same flight
    (same trajectory, duration and seed), each tuned to about the proposed controller's
    tracking error: Tube MPC (:class:`pinnvs.control.mpc.tube.TubeMPCController`, LQR weights
@@ -45,60 +53,6 @@ PAPER_TABLE_VI = {"Tube MPC [27]": (9.53e-3, 9.19e-3), "Adaptive MPC [28]": (3.3
 def _stats(t_s) -> tuple[float, float, float]:
     t = np.asarray(t_s, dtype=float) * 1e3
     return float(np.median(t)), float(np.percentile(t, 99)), float(np.mean(t))
-
-
-class MLPResidualModel:
-    """Nominal ADVS flow map plus a tanh MLP residual ``30 -> 64 -> 64 -> 24`` (a stand-in of
-    a learned model's size for timing only; random weights ``scale``-small).
-
-    ``step`` on every backend (:meth:`pinnvs.symbolic.Backend.linear` / ``tanh``), and
-    ``linearize`` in closed form, batched: ``dr/dz = W3 diag(1 - a2^2) W2 diag(1 - a1^2) W1``.
-    """
-
-    def __new__(cls, seed: int = 0, width: int = 64, scale: float = 0.01):
-        from pinnvs.control.mpc.codegen import StageDerivatives
-        from pinnvs.learn.base import NominalADVSModel
-        from pinnvs.symbolic import backend_of
-
-        class _Model(NominalADVSModel):
-            def __init__(self):
-                super().__init__("paper")
-                self.name = f"mlp-residual-{width}-{seed}"
-                rng = np.random.default_rng(seed)
-                self.W1 = rng.normal(0, 1 / np.sqrt(30), (width, 30))
-                self.b1 = np.zeros(width)
-                self.W2 = rng.normal(0, 1 / np.sqrt(width), (width, width))
-                self.b2 = np.zeros(width)
-                self.W3 = rng.normal(0, scale / np.sqrt(width), (24, width))
-                self._nom = None
-
-            def step(self, eta, u, T):
-                be = backend_of(eta, u)
-                z = be.concat([eta, u])
-                a1 = be.tanh(be.linear(z, self.W1, self.b1))
-                a2 = be.tanh(be.linear(a1, self.W2, self.b2))
-                return super().step(eta, u, T) + be.linear(a2, self.W3, None)
-
-            def linearize(self, eta, u, T):
-                _, A, B = self.step_and_linearize(eta, u, T)
-                return A, B
-
-            def step_and_linearize(self, eta, u, T):
-                if self._nom is None:
-                    self._nom = StageDerivatives(NominalADVSModel("paper"), T, "compiled")
-                eta, u = np.atleast_2d(eta), np.atleast_2d(u)
-                F, J = self._nom(eta, u)
-                z = np.concatenate([eta, u], axis=1)
-                a1 = np.tanh(z @ self.W1.T + self.b1)
-                a2 = np.tanh(a1 @ self.W2.T + self.b2)
-                # W3 diag(1 - a2^2) W2 diag(1 - a1^2) W1 as two GEMMs over the stacked stages
-                n, w = len(z), self.W2.shape[0]
-                M = (self.W3[None] * (1 - a2 * a2)[:, None, :]).reshape(n * 24, w) @ self.W2
-                M = (M.reshape(n, 24, w) * (1 - a1 * a1)[:, None, :]).reshape(n * 24, w)
-                J = J + (M @ self.W1).reshape(n, 24, 30)
-                return F + a2 @ self.W3.T, J[:, :, :24], J[:, :, 24:]
-
-        return _Model()
 
 
 def _record_flight(duration_s: float, ctrl=None):
@@ -150,27 +104,65 @@ def _baselines(duration_s: float) -> dict:
     return out
 
 
-def _replay(model, etas, etads, n_ipopt: int) -> dict:
-    """Per-step times [s] of a fresh RTI and of IPOPT over the same states (IPOPT on the first
-    ``n_ipopt``), each warm-started from its own shifted previous solution; and the gap of
-    the RTI's plan cost to IPOPT's on those states."""
-    from pinnvs.control.mpc.ipopt import IpoptSolver
+def bench_pinn(quick: bool):
+    """A PINN of the results' architecture (64-64 tanh) trained briefly (L-BFGS, seeded) on
+    synthetic P and D: a stand-in with trained weights for timing (its accuracy is not judged)."""
+    from pinnvs.learn.flow import PINN, PINNConfig
+    from pinnvs.learn.synthetic import physics_set, transition_set
+
+    P = physics_set(400 if quick else 1000, seed=1, T_max_s=0.02)
+    D = transition_set(40, 10, seed=2)
+    it = 20 if quick else 60
+    return PINN(PINNConfig(hidden=(64, 64), max_iter=it, chunk=it)).fit(D, physics=P,
+                                                                          progress=False)
+
+
+#: move blocking of the blocked RTI variant [blocks over N = 25 stages]
+BLOCKS = 8
+
+
+def _rti_variants(model):
     from pinnvs.control.mpc.problem import MPCProblem
     from pinnvs.control.mpc.rti import RTISolver
+    from pinnvs.learn.base import NominalADVSModel
 
     P = MPCProblem(model)
-    rti = RTISolver(P)
+    before = "compiled" if isinstance(model, NominalADVSModel) else "model"
+    return P, {"RTI": RTISolver(P),
+               f"RTI, {BLOCKS} blocks": RTISolver(P, blocks=BLOCKS),
+               "RTI before (NumPy QP)": RTISolver(P, derivatives=before, qp="numpy")}
+
+
+def _replay(model, etas, etads, n_ipopt: int) -> dict:
+    """Per-step times [s] of the RTI variants and of IPOPT over the same states (IPOPT on the
+    first ``n_ipopt``), each warm-started from its own shifted previous solution; the phases of
+    the RTI's step; and the gap of each RTI's plan cost to IPOPT's on those states."""
+    from pinnvs.control.mpc.ipopt import IpoptSolver
+
+    P, rtis = _rti_variants(model)
     ip = IpoptSolver(P)
-    rti.step(etas[0], etads[0])          # first call: buffers, maps
+    for r in rtis.values():
+        r.step(etas[0], etads[0])        # first call: buffers, maps
+        r.reset()
     ip.solve(etas[0], etads[0])          # builds the NLP
-    rti.reset()
-    t_rti, c_rti, J_rti = [], [], []
-    for e, ed in zip(etas, etads):
-        t0, c0 = time.perf_counter(), time.process_time()
-        plan = rti.step(e, ed)
-        t_rti.append(time.perf_counter() - t0)
-        c_rti.append(time.process_time() - c0)
-        J_rti.append(plan.J)
+    out = {"rti": {}, "backend": rtis["RTI"].derivs.backend, "phases": []}
+    J_rti = {}
+    for rep in range(2):                 # the methods interleaved, twice; the second counts
+        for name, r in rtis.items():
+            r.reset()
+            t, c, J = [], [], []
+            for e, ed in zip(etas, etads):
+                t0, c0 = time.perf_counter(), time.process_time()
+                plan = r.step(e, ed)
+                t.append(time.perf_counter() - t0)
+                c.append(time.process_time() - c0)
+                J.append(plan.J)
+                if rep and name == "RTI":
+                    i = plan.info
+                    out["phases"].append((i.get("derivs_s", np.nan), *i.get("c_phases_s", ()),
+                                          i.get("wall_s", np.nan)))
+            out["rti"][name] = (t, c)
+            J_rti[name] = np.array(J)
     t_ip, c_ip, J_ip, warm = [], [], [], None
     for e, ed in zip(etas[:n_ipopt], etads[:n_ipopt]):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -179,26 +171,71 @@ def _replay(model, etas, etads, n_ipopt: int) -> dict:
         c_ip.append(time.process_time() - c0)
         J_ip.append(plan.J)
         warm = plan
-    gap = (np.array(J_rti[:n_ipopt]) - np.array(J_ip)) / np.array(J_ip)
-    return {"rti": t_rti, "ipopt": t_ip, "rti_cpu": c_rti, "ipopt_cpu": c_ip, "gap": gap,
-            "backend": rti.derivs.backend}
+    out["ipopt"] = (t_ip, c_ip)
+    out["gap"] = {k: (v[:n_ipopt] - np.array(J_ip)) / np.array(J_ip) for k, v in J_rti.items()}
+    return out
 
 
 def _print_pair(title: str, r: dict) -> None:
     print(f"   {title}")
-    print(f"   {'method':40s} {'median ms':>10s} {'p99 ms':>9s} {'mean ms':>9s} {'steps':>6s}")
-    for clock, suffix in (("wall", ""), ("cpu", "_cpu")):
-        a, b = _stats(r["rti" + suffix]), _stats(r["ipopt" + suffix])
-        print(f"   {'real-time iteration (' + r['backend'] + '), ' + clock:40s} {a[0]:10.3f} "
-              f"{a[1]:9.3f} {a[2]:9.3f} {len(r['rti']):6d}")
-        print(f"   {'IPOPT to convergence, ' + clock:40s} {b[0]:10.1f} {b[1]:9.1f} {b[2]:9.1f} "
-              f"{len(r['ipopt']):6d}")
-        print(f"   ratio IPOPT / RTI ({clock}): median {b[0] / a[0]:.0f}x, p99 {b[1] / a[1]:.0f}x,"
-              f" mean {b[2] / a[2]:.0f}x   (targets: >= 100x; RTI median <= 0.5 ms, "
-              f"p99 <= 1.5 ms)")
-    g = r["gap"]
-    print(f"   RTI plan cost above IPOPT's on the same states: median {100 * np.median(g):.2f} %,"
-          f" p90 {100 * np.percentile(g, 90):.2f} %", flush=True)
+    print(f"   {'method (' + r['backend'] + ' derivatives)':44s} {'median ms':>10s} {'p99 ms':>9s} "
+          f"{'mean ms':>9s} {'steps':>6s}")
+    for k, clock in enumerate(("wall", "cpu")):
+        b = _stats(r["ipopt"][k])
+        for name, tc in r["rti"].items():
+            a = _stats(tc[k])
+            print(f"   {name + ', ' + clock:44s} {a[0]:10.3f} {a[1]:9.3f} {a[2]:9.3f} "
+                  f"{len(tc[k]):6d}")
+        print(f"   {'IPOPT to convergence, ' + clock:44s} {b[0]:10.1f} {b[1]:9.1f} {b[2]:9.1f} "
+              f"{len(r['ipopt'][k]):6d}")
+        for name, tc in r["rti"].items():
+            a = _stats(tc[k])
+            print(f"   ratio IPOPT / {name} ({clock}): median {b[0] / a[0]:.0f}x, p99 "
+                  f"{b[1] / a[1]:.0f}x, mean {b[2] / a[2]:.0f}x")
+        a0, a1 = _stats(r["rti"]["RTI before (NumPy QP)"][k]), _stats(r["rti"]["RTI"][k])
+        print(f"   RTI before / now ({clock}): median {a0[0] / a1[0]:.1f}x, p99 "
+              f"{a0[1] / a1[1]:.1f}x   (targets, RTI: median <= 0.5 ms, p99 <= 1.5 ms, >= 100x "
+              f"IPOPT)")
+    ph = np.array(r["phases"]) * 1e3
+    if ph.ndim == 2 and ph.shape[1] == 6:
+        med = np.median(ph, axis=0)
+        glue = np.median(ph[:, 5] - ph[:, :5].sum(axis=1))
+        print(f"   where the RTI's step goes (wall, median ms): model F and J {med[0]:.3f}, "
+              f"sensitivities {med[1]:.3f}, condensing {med[2]:.3f}, box QP {med[3]:.3f}, "
+              f"update + cost {med[4]:.3f}, Python around them {glue:.3f} (solve {med[5]:.3f})")
+    for name, g in r["gap"].items():
+        print(f"   {name}: plan cost above IPOPT's on the same states: median "
+              f"{100 * np.median(g):.3f} %, p90 {100 * np.percentile(g, 90):.3f} %")
+    print("", flush=True)
+
+
+def _build_costs(quick: bool) -> None:
+    """Build time of each learned model kind's derivatives (a fresh, newly trained model)."""
+    from pinnvs.control.mpc.codegen import StageDerivatives
+    from pinnvs.learn.flow import DataDrivenNet, PINNConfig
+    from pinnvs.learn.gp import GPConfig, GPModel
+    from pinnvs.learn.knode import KNODE, KNODEConfig
+    from pinnvs.learn.synthetic import transition_set
+
+    D = transition_set(40, 10, seed=3)
+    it = 10
+    makers = {"PINN 64-64": lambda: bench_pinn(True),
+              "data-driven 64-64": lambda: DataDrivenNet(PINNConfig(
+                  hidden=(64, 64), max_iter=it, chunk=it, seed=1)).fit(D, progress=False),
+              "KNODE 64-64": lambda: KNODE(KNODEConfig(hidden=(64, 64), max_iter=it, chunk=it,
+                                                       seed=1)).fit(D, progress=False),
+              "GP, 300 inducing": lambda: GPModel(GPConfig(n_inducing=300, train_iter=5)).fit(D)}
+    print("   per-model build of the NMPC's model derivatives (fresh models; the weights are "
+          "data, the nominal physics compiled once per nominal model):")
+    for name, make in makers.items():
+        m = make()
+        for k in range(2):
+            t0, c0 = time.perf_counter(), time.process_time()
+            d = StageDerivatives(m, 0.02)
+            print(f"   {name:20s} {'first' if k == 0 else 'again':5s} backend {d.backend:8s} "
+                  f"{time.perf_counter() - t0:7.2f} s wall, {time.process_time() - c0:6.2f} s "
+                  f"CPU")
+    print("", flush=True)
 
 
 def main() -> None:
@@ -216,8 +253,9 @@ def main() -> None:
 
     _print_pair(f"same {len(etas)} states, nominal model (paper), N = 25, one core",
                 _replay(NominalADVSModel("paper"), etas, etads, n_ipopt))
-    _print_pair("same states, nominal + MLP residual 30-64-64-24 (learned-model size stand-in)",
-                _replay(MLPResidualModel(), etas, etads, max(5, n_ipopt // 3)))
+    _print_pair("same states, PINN 31-64-64-24 tanh (trained briefly), N = 25, one core",
+                _replay(bench_pinn(quick), etas, etads, max(5, n_ipopt // 3)))
+    _build_costs(quick)
     base = _baselines(dur)
     for name, b in base.items():
         extra = ""

@@ -9,11 +9,22 @@
   changed model is a new library and the same model is compiled once), cached in
   ``$PINNVS_CACHE/mpc`` (default ``~/.cache/pinnvs/mpc``), written atomically, and loaded with
   ``casadi.external``;
+* ``"kernel"``: a learned model's network evaluated by generic C code with its weights as
+  data (``model_kernels.c``, compiled once for every model and architecture: a newly trained
+  model costs no compile), its Jacobians in closed form, and the nominal physics (KNODE's
+  vector field, the GP model's flow map) compiled once per nominal model, independent of the
+  weights (:func:`model_kernel`): the PINN and the data-driven net (the flow map all in C),
+  KNODE (the network in C, the nominal field compiled, RK4 and its chain rule over the stacked
+  stages in NumPy) and the GP model (the nominal flow map compiled, the posterior mean and its
+  gradient in closed form). Each kernel is checked against the model's own ``step`` (and its
+  Jacobian against finite differences of ``step``) when it is made; a mismatch (a model whose
+  form changed) falls back to the next backend with a warning;
 * ``"casadi"``: the same graph run by CasADi's SX virtual machine (no compiler needed);
 * ``"model"``: the model's own batched NumPy ``step`` and ``linearize`` (a learned model that
   writes its Jacobians in closed form from its weights, e.g. an MLP through BLAS, is faster
   this way than through any expression graph; an optional
-  ``step_and_linearize(eta, u, T) -> (F, A, B)`` gives both in one pass); ``"auto"`` picks it when the model's class
+  ``step_and_linearize(eta, u, T) -> (F, A, B)`` gives both in one pass); ``"auto"`` picks
+  ``"kernel"`` for the model classes it knows, else ``"model"`` when the model's class
   overrides :meth:`~pinnvs.learn.base.DiscreteModel.linearize`, else ``"compiled"`` when a
   C compiler builds the graph, else ``"casadi"``.
 
@@ -28,11 +39,13 @@ import os
 import shutil
 import subprocess
 import tempfile
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["StageDerivatives", "cache_dir"]
+__all__ = ["StageDerivatives", "cache_dir", "compiled_function", "model_kernel", "check_kernel",
+           "BACKENDS"]
 
 
 def cache_dir() -> Path:
@@ -50,7 +63,8 @@ def _compile(c_source: str, name: str,
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         return None
-    digest = hashlib.sha256((c_source + repr(flag_sets)).encode()).hexdigest()[:20]
+    tag = _cpu_tag() if any("-march=native" in f for fs in flag_sets for f in fs) else ""
+    digest = hashlib.sha256((c_source + repr(flag_sets) + tag).encode()).hexdigest()[:20]
     out_dir = cache_dir()
     lib = out_dir / f"{name}_{digest}.so"
     if lib.exists():
@@ -60,6 +74,19 @@ def _compile(c_source: str, name: str,
         return _build(cc, c_source, name, flag_sets, out_dir, lib)
     except OSError:                      # a read-only cache: the caller falls back
         return None
+
+
+def _cpu_tag() -> str:
+    """The CPU's model and flags (code built with ``-march=native`` is cached per CPU, so a
+    cache shared between machines never hands one CPU another's instructions)."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as fh:
+            lines = [ln for ln in fh if ln.startswith(("model name", "flags"))][:2]
+    except OSError:
+        lines = []
+    return platform.machine() + platform.processor() + "".join(lines)
 
 
 def _build(cc, c_source, name, flag_sets, out_dir: Path, lib: Path) -> Path | None:
@@ -76,67 +103,109 @@ def _build(cc, c_source, name, flag_sets, out_dir: Path, lib: Path) -> Path | No
     return None
 
 
+def compiled_function(fun, backend: str = "auto"):
+    """A CasADi ``Function`` code-generated and compiled (:func:`_compile`, cached by the hash
+    of its source) and loaded with ``casadi.external``: ``(function, "compiled")``; or
+    ``(fun, "casadi")`` (CasADi's virtual machine) where no compiler builds it and ``backend``
+    is ``"auto"``."""
+    import casadi as ca
+
+    if backend in ("auto", "compiled"):
+        name = fun.name()
+        gen = ca.CodeGenerator(name + ".c", {"with_header": False})
+        gen.add(fun)
+        with tempfile.TemporaryDirectory() as tmp:
+            gen.generate(tmp + os.sep)
+            source = (Path(tmp) / (name + ".c")).read_text()
+        lib = _compile(source, name)
+        if lib is not None:
+            return ca.external(name, str(lib)), "compiled"
+        if backend == "compiled":
+            raise RuntimeError("no C compiler could build the model's derivatives; "
+                               "use backend='casadi'")
+    return fun, "casadi"
+
+
+class _MappedFJ:
+    """A CasADi ``(eta, u) -> (F, JT)`` stage function mapped over ``N`` stages and called on
+    NumPy memory through ``Function.buffer()`` (no conversion)."""
+
+    def __init__(self, stage, nx: int, nz: int):
+        self.stage, self.nx, self.nz = stage, nx, nz
+        self._maps: dict[int, object] = {}
+
+    def __call__(self, eta: np.ndarray, u: np.ndarray):
+        N = eta.shape[0]
+        f = self._maps.get(N)
+        if f is None:
+            f = self._maps[N] = self.stage.map(N)
+        Fo = np.empty((N, self.nx))
+        Jo = np.empty((N, self.nx, self.nz))
+        buf, ev = f.buffer()
+        buf.set_arg(0, memoryview(eta))
+        buf.set_arg(1, memoryview(u))
+        buf.set_res(0, memoryview(Fo))
+        buf.set_res(1, memoryview(Jo))
+        ev()
+        return Fo, Jo
+
+
+def _fj_function(name: str, nx: int, nu: int, expr_of):
+    """``casadi.Function`` ``(eta, u) -> (y, JT)`` with ``JT = (dy/d[eta; u])'`` dense (the
+    NumPy-row-major ``J`` of each stage), ``y = expr_of(eta, u)`` on SX symbols."""
+    import casadi as ca
+
+    eta, u = ca.SX.sym("eta", nx), ca.SX.sym("u", nu)
+    y = expr_of(eta, u)
+    if isinstance(y, (list, tuple)):
+        y = y[0]
+    JT = ca.densify(ca.jacobian(y, ca.vertcat(eta, u)).T)    # (nx+nu, nx): NumPy J rows
+    name = "".join(c if c.isalnum() else "_" for c in name)
+    return ca.Function(name, [eta, u], [y, JT], ["eta", "u"], ["F", "JT"])
+
+
 class StageDerivatives:
     """``F`` and ``J = [dF/deta, dF/du]`` of a model at ``N`` stages, one call (module doc).
 
     Args:
         model: a :class:`~pinnvs.learn.base.DiscreteModel`.
         T_s: step [s].
-        backend: ``"compiled"``, ``"casadi"`` or ``"auto"`` (compiled when a C compiler is
-            there and builds the graph, else casadi).
+        backend: ``"auto"``, ``"kernel"``, ``"compiled"``, ``"casadi"`` or ``"model"``
+            (module docstring).
 
     Attributes:
-        backend: the one in use; build_s: seconds spent generating/compiling (0 if cached).
+        backend: the one in use; build_s: seconds spent generating/compiling/checking (small
+            when cached).
     """
 
     def __init__(self, model, T_s: float, backend: str = "auto"):
-        import casadi as ca
         import time
 
         from ...learn.base import DiscreteModel
 
-        if backend not in ("auto", "compiled", "casadi", "model"):
-            raise ValueError(f"backend must be 'auto', 'compiled', 'casadi' or 'model', got "
-                             f"{backend!r}")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        t0 = time.perf_counter()
         self.model, self.T_s = model, float(T_s)
         nx, nu = model.layout.size, model.n_inputs
         self.nx, self.nu = nx, nu
-        self._maps: dict[int, object] = {}
+        self._call = None
+        if backend in ("auto", "kernel"):
+            k = model_kernel(model, self.T_s, strict=backend == "kernel")
+            if k is not None:
+                self.backend, self._call = "kernel", k
+                self.build_s = time.perf_counter() - t0
+                return
         own = type(model).linearize is not DiscreteModel.linearize
         if backend == "model" or (backend == "auto" and own):
-            self.backend, self.build_s, self._stage = "model", 0.0, None
+            self.backend, self.build_s = "model", 0.0
             return
-        F = model.casadi_function(self.T_s)
-        eta, u = ca.SX.sym("eta", nx), ca.SX.sym("u", nu)
-        y = F(eta, u)
-        if isinstance(y, (list, tuple)):
-            y = y[0]
-        JT = ca.densify(ca.jacobian(y, ca.vertcat(eta, u)).T)    # (nx+nu, nx): NumPy J rows
         name = "fj_" + "".join(c if c.isalnum() else "_" for c in model.name)
-        fun = ca.Function(name, [eta, u], [y, JT], ["eta", "u"], ["F", "JT"])
-        t0 = time.perf_counter()
-        self.backend = "casadi"
-        self._stage = fun
-        if backend in ("auto", "compiled"):
-            gen = ca.CodeGenerator(name + ".c", {"with_header": False})
-            gen.add(fun)
-            with tempfile.TemporaryDirectory() as tmp:
-                gen.generate(tmp + os.sep)
-                source = (Path(tmp) / (name + ".c")).read_text()
-            lib = _compile(source, name)
-            if lib is not None:
-                self._stage = ca.external(name, str(lib))
-                self.backend = "compiled"
-            elif backend == "compiled":
-                raise RuntimeError("no C compiler could build the model's derivatives; "
-                                   "use backend='casadi'")
+        F = model.casadi_function(self.T_s)
+        fun = _fj_function(name, nx, nu, lambda e, uu: F(e, uu))
+        stage, self.backend = compiled_function(fun, "auto" if backend == "kernel" else backend)
+        self._call = _MappedFJ(stage, nx, nx + nu)
         self.build_s = time.perf_counter() - t0
-
-    def _mapped(self, N: int):
-        f = self._maps.get(N)
-        if f is None:
-            f = self._maps[N] = self._stage.map(N)
-        return f
 
     def __call__(self, eta: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``F (N, nx)`` and ``J (N, nx, nx+nu)`` at ``eta (N, nx)``, ``u (N, nu)``."""
@@ -154,12 +223,347 @@ class StageDerivatives:
                 Fo = np.asarray(self.model.step(eta, u, self.T_s), dtype=float)
                 A, B = self.model.linearize(eta, u, self.T_s)
             return Fo, np.concatenate([A, B], axis=2)
-        Fo = np.empty((N, self.nx))
-        Jo = np.empty((N, self.nx, self.nx + self.nu))
-        buf, ev = self._mapped(N).buffer()
-        buf.set_arg(0, memoryview(eta))
-        buf.set_arg(1, memoryview(u))
-        buf.set_res(0, memoryview(Fo))
-        buf.set_res(1, memoryview(Jo))
-        ev()
-        return Fo, Jo
+        return self._call(eta, u)
+
+
+#: :class:`StageDerivatives` backends
+BACKENDS = ("auto", "kernel", "compiled", "casadi", "model")
+
+
+# --- the "kernel" backend: learned models with their weights as data ----------------------------
+@lru_cache(maxsize=1)
+def _kernel_lib():
+    """``model_kernels.c`` beside this file, compiled once (``ctypes.CDLL``), or None."""
+    import ctypes
+
+    path = Path(__file__).with_name("model_kernels.c")
+    if not path.exists():
+        return None
+    lib = _compile(path.read_text(), "pinnvs_model_kernels", (("-O3", "-march=native"), ("-O2",)))
+    if lib is None:
+        return None
+    dll = ctypes.CDLL(str(lib))
+    vp, ci = ctypes.c_void_p, ctypes.c_int
+    dll.pinnvs_mlp_work_size.restype = ctypes.c_long
+    dll.pinnvs_mlp_work_size.argtypes = [ci, vp, ci]
+    dll.pinnvs_mlp_fj.restype = None
+    dll.pinnvs_mlp_fj.argtypes = [ci, vp, vp, vp, ci, vp, ci, ci, vp, ci, vp, vp, vp, vp]
+    dll.pinnvs_flownet_fj.restype = None
+    dll.pinnvs_flownet_fj.argtypes = [ci, vp, vp, vp, vp, ci, ci, ci, ci, ctypes.c_double, vp,
+                                      vp, vp, vp, vp, vp, vp]
+    return dll
+
+
+class _MLP:
+    """A tanh MLP's weights as contiguous arrays and pointer tables for ``pinnvs_mlp_fj``."""
+
+    def __init__(self, layers, j0: int = 0):
+        import ctypes
+
+        self.W = [np.ascontiguousarray(W, dtype=float) for W, _ in layers]
+        self.b = [np.ascontiguousarray(b, dtype=float) for _, b in layers]
+        self.L = len(self.W)
+        sizes = [self.W[0].shape[1]] + [W.shape[0] for W in self.W]
+        for l in range(self.L - 1):
+            if self.W[l + 1].shape[1] != self.W[l].shape[0]:
+                raise ValueError(f"layer {l + 1} takes {self.W[l + 1].shape[1]} inputs, layer "
+                                 f"{l} gives {self.W[l].shape[0]}")
+        if self.L > 63:
+            raise ValueError(f"at most 63 layers, got {self.L}")
+        self.sizes = np.array(sizes, dtype=np.intc)
+        self.n_in, self.n_out = sizes[0], sizes[-1]
+        self.Wp = (ctypes.c_void_p * self.L)(*[W.ctypes.data for W in self.W])
+        self.bp = (ctypes.c_void_p * self.L)(*[b.ctypes.data for b in self.b])
+        # the first layer's columns from j0 on, zero-padded to a multiple of 8 (the last
+        # product of the Jacobian is then a whole number of SIMD tiles)
+        self.j0, self.nj = int(j0), self.n_in - int(j0)
+        self.njp = -(-self.nj // 8) * 8
+        self.W1J = np.zeros((self.W[0].shape[0], self.njp))
+        self.W1J[:, :self.nj] = self.W[0][:, self.j0:]
+        self._work: dict[int, np.ndarray] = {}
+
+    def work(self, lib, B: int, extra: int = 0) -> np.ndarray:
+        w = self._work.get(B)
+        if w is None:
+            n = lib.pinnvs_mlp_work_size(self.L, self.sizes.ctypes.data, B) + extra
+            w = self._work[B] = np.empty(n)
+        return w
+
+
+def _dgemm():
+    from .rti import blas_pointers
+
+    ptrs = blas_pointers()
+    return None if ptrs is None else ptrs["dgemm"]
+
+
+class _FlowNetKernel:
+    """The PINN / data-driven flow map ``Phi = eta + T (c + s N(T / T_s, ...))`` and its
+    Jacobians at all stages in one C call (``pinnvs_flownet_fj``)."""
+
+    def __init__(self, model, T_s: float, lib, dgemm):
+        nx, nu = model.layout.size, model.n_inputs
+        self.mlp = _MLP(model.layers, j0=1)           # no Jacobian column for T
+        if self.mlp.n_in != 1 + nx + nu or self.mlp.n_out != nx:
+            raise ValueError(f"a flow net takes 1 + {nx} + {nu} inputs and gives {nx}, got "
+                             f"{self.mlp.n_in} -> {self.mlp.n_out}")
+        self.sc = np.concatenate([[1.0 / float(model.T_scale)], model.in_eta.offset,
+                                  model.in_eta.scale, model.in_u.offset, model.in_u.scale,
+                                  model.out.offset, model.out.scale]).astype(float)
+        self.lib, self.dgemm, self.T, self.nx, self.nu = lib, dgemm, float(T_s), nx, nu
+
+    def __call__(self, eta, u):
+        N, nx, nu = eta.shape[0], self.nx, self.nu
+        m = self.mlp
+        F = np.empty((N, nx))
+        J = np.empty((N, nx, nx + nu))
+        work = m.work(self.lib, N, N * (1 + nx + nu) + N * nx * m.njp)
+        self.lib.pinnvs_flownet_fj(m.L, m.sizes.ctypes.data, m.Wp, m.bp, m.W1J.ctypes.data,
+                                   m.njp, N, nx, nu, self.T,
+                                   self.sc.ctypes.data, eta.ctypes.data, u.ctypes.data,
+                                   F.ctypes.data, J.ctypes.data, work.ctypes.data, self.dgemm)
+        return F, J
+
+
+def _mlp_fj(lib, dgemm, mlp: _MLP, Z: np.ndarray):
+    """``(Y (B, n_out), G (B, n_out, n_in))``: the MLP and its full input Jacobian in C."""
+    B = Z.shape[0]
+    Y = np.empty((B, mlp.n_out))
+    G = np.empty((B, mlp.n_out, mlp.njp))
+    work = mlp.work(lib, B)
+    lib.pinnvs_mlp_fj(mlp.L, mlp.sizes.ctypes.data, mlp.Wp, mlp.bp, B, Z.ctypes.data, mlp.j0,
+                      mlp.nj, mlp.W1J.ctypes.data, mlp.njp, Y.ctypes.data, G.ctypes.data,
+                      work.ctypes.data, dgemm)
+    return Y, G[:, :, :mlp.nj]
+
+
+def _nominal_key(nominal) -> tuple:
+    """What a nominal model's compiled code depends on (not the learned weights beside it)."""
+    return (nominal.model, nominal.layout.n_points, nominal.params, float(nominal.f_px),
+            float(nominal.rk4_steps_per_s))
+
+
+def _nominal_field(nominal, backend: str = "auto"):
+    """The nominal ADVS vector field ``f_N(eta, u)`` and its Jacobian, compiled once per
+    nominal model (its source does not depend on any learned weights): a :class:`_MappedFJ`."""
+    key = (_nominal_key(nominal), backend)
+    f = _NOMINAL_FIELDS.get(key)
+    if f is None:
+        f = _NOMINAL_FIELDS[key] = _nominal_field_build(nominal, backend)
+    return f
+
+
+_NOMINAL_FIELDS: dict = {}
+_NOMINAL_FLOWS: dict = {}
+
+
+def _nominal_flow(nominal, T_s: float) -> "StageDerivatives":
+    """The nominal flow map's :class:`StageDerivatives` (compiled), once per nominal model and
+    step."""
+    key = (_nominal_key(nominal), float(T_s))
+    d = _NOMINAL_FLOWS.get(key)
+    if d is None:
+        d = _NOMINAL_FLOWS[key] = StageDerivatives(nominal, T_s, "compiled")
+    return d
+
+
+def _nominal_field_build(nominal, backend):
+    from ...augmented import advs_derivative
+
+    nx, nu = nominal.layout.size, nominal.n_inputs
+    fun = _fj_function("fN_" + nominal.name, nx, nu, lambda e, u: advs_derivative(
+        e, u, model=nominal.model, n_points=nominal.layout.n_points, params=nominal.params,
+        f_px=nominal.f_px))
+    stage, _ = compiled_function(fun, backend)
+    return _MappedFJ(stage, nx, nx + nu)
+
+
+class _KNODEKernel:
+    """KNODE's RK4 flow map and its Jacobians: ``f = f_N + c + s N(z)`` at each RK4 point with
+    ``f_N`` and ``df_N`` compiled once (:func:`_nominal_field`), the network and ``dN/dz`` in C
+    (``pinnvs_mlp_fj``, the weights as data), and the chain rule of RK4 over the stacked
+    stages: ``D_{k+1} = D_k + h/6 (dk_1 + 2 dk_2 + 2 dk_3 + dk_4)`` with
+    ``dk_i = df/deta (x_i) dx_i + [0, df/du (x_i)]``."""
+
+    def __init__(self, model, T_s: float, lib, dgemm):
+        nx, nu = model.layout.size, model.n_inputs
+        self.mlp = _MLP(model.layers)
+        if self.mlp.n_in != nx + nu or self.mlp.n_out != nx:
+            raise ValueError(f"KNODE's network takes {nx} + {nu} inputs and gives {nx}, got "
+                             f"{self.mlp.n_in} -> {self.mlp.n_out}")
+        self.fN = _nominal_field(model.nominal)
+        self.m_in = np.concatenate([model.in_eta.offset, model.in_u.offset])
+        self.s_in = np.concatenate([model.in_eta.scale, model.in_u.scale])
+        self.c_out, self.s_out = model.out.offset.copy(), model.out.scale.copy()
+        self.steps = int(model.rk4_steps(T_s))
+        self.lib, self.dgemm, self.T, self.nx, self.nu = lib, dgemm, float(T_s), nx, nu
+
+    def field(self, x, u):
+        """``f (N, nx)`` and ``df/d[x; u] (N, nx, nx+nu)``."""
+        f, Jf = self.fN(np.ascontiguousarray(x), u)
+        Z = np.ascontiguousarray((np.concatenate([x, u], axis=1) - self.m_in) / self.s_in)
+        Y, G = _mlp_fj(self.lib, self.dgemm, self.mlp, Z)
+        f += self.c_out + self.s_out * Y
+        Jf += G * (self.s_out[:, None] / self.s_in[None, :])[None]
+        return f, Jf
+
+    def __call__(self, eta, u):
+        nx = self.nx
+        h = self.T / self.steps
+        x = eta
+        D = np.zeros((eta.shape[0], nx, nx + self.nu))
+        D[:, :, :nx] = np.eye(nx)
+        for _ in range(self.steps):
+            xs, Ds = x, D
+            ks, dks = [], []
+            for a in (0.5 * h, 0.5 * h, h, None):
+                f, Jf = self.field(xs, u)
+                dk = Jf[:, :, :nx] @ Ds
+                dk[:, :, nx:] += Jf[:, :, nx:]
+                ks.append(f)
+                dks.append(dk)
+                if a is not None:
+                    xs, Ds = x + a * f, D + a * dk
+            x = x + (h / 6.0) * (ks[0] + 2 * ks[1] + 2 * ks[2] + ks[3])
+            D = D + (h / 6.0) * (dks[0] + 2 * dks[1] + 2 * dks[2] + dks[3])
+        return np.ascontiguousarray(x), np.ascontiguousarray(D)
+
+
+class _GPKernel:
+    """The GP model's flow map ``F_N + [T a, T^2/2 a]`` (on the velocity-like states and their
+    positions) and its Jacobians: ``F_N`` and ``dF_N`` compiled once per nominal model (the
+    nominal NMPC's own library), the posterior mean ``a`` and its gradient in closed form over
+    the stacked stages, ``da/dz = ((alpha s_y)' diag(k) X_l - (a - m_y) z_l') / l`` with the
+    scaled inducing inputs ``X_l = X / l`` and ``z_l = z / l``."""
+
+    def __init__(self, model, T_s: float):
+        nx, nu = model.layout.size, model.n_inputs
+        g = model.gp
+        self.nom = _nominal_flow(model.nominal, T_s)
+        self.l = np.asarray(g.lengthscale, float)
+        self.Xl = np.asarray(g.X, float) / self.l
+        self.hX = 0.5 * (self.Xl * self.Xl).sum(1)
+        self.os = float(g.outputscale)
+        self.Wa = np.asarray(g.alpha, float) * np.asarray(g.y_std, float)     # (M, k)
+        self.y_mean = np.asarray(g.y_mean, float)
+        vel, pos = _velocity_pairs(model.layout)
+        self.vel, self.pos = np.array(vel), np.array(pos)
+        eta_cols = self.vel if model.config.features == "velocities+inputs" else np.arange(nx)
+        self.cols = np.concatenate([eta_cols, nx + np.arange(nu)])           # z_j from column
+        self.m_in = np.concatenate([model.in_eta.offset, model.in_u.offset])[self.cols]
+        self.s_in = np.concatenate([model.in_eta.scale, model.in_u.scale])[self.cols]
+        if self.Xl.shape[1] != self.cols.size:
+            raise ValueError(f"the GP takes {self.Xl.shape[1]} inputs, its features are "
+                             f"{self.cols.size}")
+        self.T, self.nx, self.nu = float(T_s), nx, nu
+
+    def __call__(self, eta, u):
+        F, J = self.nom(eta, u)
+        N, T = eta.shape[0], self.T
+        z = (np.concatenate([eta, u], axis=1)[:, self.cols] - self.m_in) / self.s_in
+        zl = z / self.l
+        K = self.os * np.exp(zl @ self.Xl.T - self.hX - 0.5 * (zl * zl).sum(1)[:, None])
+        a0 = K @ self.Wa                                         # (N, k), a - y_mean
+        k = self.Wa.shape[1]
+        KW = (K[:, None, :] * self.Wa.T[None]).reshape(N * k, -1)
+        dz = ((KW @ self.Xl).reshape(N, k, -1) - a0[:, :, None] * zl[:, None, :]) / self.l
+        dz *= 1.0 / self.s_in                                    # d a / d (eta, u) columns
+        a = a0 + self.y_mean
+        F[:, self.vel] += T * a
+        F[:, self.pos] += 0.5 * T * T * a
+        J[:, self.vel[:, None], self.cols[None, :]] += T * dz
+        J[:, self.pos[:, None], self.cols[None, :]] += 0.5 * T * T * dz
+        return F, J
+
+
+def _velocity_pairs(lay):
+    """The GP model's velocity-like states and the positions they move (in its order: climb
+    rate, pixel rates, Euler rates; height, pixels, Euler angles)."""
+    vel = [lay.h_dot] + list(range(lay.r_dot.start, lay.r_dot.stop)) + \
+        list(range(lay.euler_rates.start, lay.euler_rates.stop))
+    pos = [lay.h] + list(range(lay.r.start, lay.r.stop)) + \
+        list(range(lay.euler.start, lay.euler.stop))
+    return vel, pos
+
+
+def _kernel_for(model, T_s: float):
+    from ...learn.flow import DataDrivenNet, PINN
+    from ...learn.gp import GPModel
+    from ...learn.knode import KNODE
+
+    if not getattr(model, "fitted", False):
+        return None
+    if isinstance(model, GPModel):
+        return _GPKernel(model, T_s)
+    lib, dgemm = _kernel_lib(), _dgemm()
+    if lib is None or dgemm is None:
+        return None
+    if isinstance(model, (PINN, DataDrivenNet)):
+        return _FlowNetKernel(model, T_s, lib, dgemm)
+    if isinstance(model, KNODE):
+        return _KNODEKernel(model, T_s, lib, dgemm)
+    return None
+
+
+def check_kernel(kernel, model, T_s: float, seed: int = 0, n: int = 3) -> float:
+    """The largest mismatch of a kernel against the model itself at ``n`` seeded states near
+    hover: ``F`` against ``model.step`` (relative to ``1 + |F|``), ``J`` against central
+    differences of ``model.step`` (relative to ``1 + |J|``, step ``1e-6 (1 + |z|)``)."""
+    from ...augmented import state_from_pose, square_marker_corners
+    from .problem import hover_input
+
+    rng = np.random.default_rng(seed)
+    pts = square_marker_corners()
+    eta = np.stack([state_from_pose([*rng.uniform(-0.5, 0.5, 2), rng.uniform(2.0, 5.0)],
+                                    [*rng.uniform(-0.5, 0.5, 2), 0.0],
+                                    list(rng.uniform(-0.1, 0.1, 3)), [0.0, 0.0, 0.0], pts)
+                    for _ in range(n)])
+    u = hover_input() + rng.normal(0.0, 0.3, (n, model.n_inputs))
+    F, J = kernel(np.ascontiguousarray(eta), np.ascontiguousarray(u))
+    Fm = np.asarray(model.step(eta, u, T_s), dtype=float)
+    err = float(np.max(np.abs(F - Fm) / (1.0 + np.abs(Fm))))
+    nx = eta.shape[1]
+    z = np.concatenate([eta, u], axis=1)
+    nz = z.shape[1]
+    hstep = 1e-6 * (1.0 + np.abs(z))                          # (n, nz)
+    E = np.eye(nz)
+    zp = (z[:, None, :] + hstep[:, :, None] * E[None]).reshape(-1, nz)
+    zm = (z[:, None, :] - hstep[:, :, None] * E[None]).reshape(-1, nz)
+    fp = np.asarray(model.step(zp[:, :nx], zp[:, nx:], T_s)).reshape(n, nz, nx)
+    fm = np.asarray(model.step(zm[:, :nx], zm[:, nx:], T_s)).reshape(n, nz, nx)
+    Jfd = ((fp - fm) / (2 * hstep[:, :, None])).transpose(0, 2, 1)
+    return max(err, float(np.max(np.abs(J - Jfd) / (1.0 + np.abs(Jfd)))))
+
+
+#: the largest :func:`check_kernel` mismatch a kernel may show (finite differences limit it)
+KERNEL_CHECK_TOL = 1e-5
+
+
+def model_kernel(model, T_s: float, strict: bool = False):
+    """The ``"kernel"`` backend's ``(eta, u) -> (F, J)`` for a learned model (module
+    docstring), checked against the model (:func:`check_kernel`); None for a model it does not
+    know (or, unless ``strict``, one whose kernel does not match it: a warning says so)."""
+    import warnings
+
+    try:
+        k = _kernel_for(model, float(T_s))
+    except (AttributeError, ValueError, TypeError) as exc:     # a model whose form changed
+        if strict:
+            raise
+        warnings.warn(f"no C kernel for {getattr(model, 'name', model)!r}: {exc}")
+        return None
+    if k is None:
+        if strict:
+            raise RuntimeError(f"no C kernel for {getattr(model, 'name', model)!r} (not a "
+                               "fitted PINN, data-driven net, KNODE or GP model, or no "
+                               "compiler / BLAS)")
+        return None
+    err = check_kernel(k, model, float(T_s))
+    if not err <= KERNEL_CHECK_TOL:
+        msg = (f"the C kernel of {getattr(model, 'name', model)!r} differs from the model by "
+               f"{err:.2e} (relative): the model's form is not the one the kernel knows")
+        if strict:
+            raise RuntimeError(msg)
+        warnings.warn(msg + "; using the next backend")
+        return None
+    return k

@@ -23,6 +23,14 @@
  */
 #include <math.h>
 #include <string.h>
+#include <time.h>
+
+static double now_s(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
 
 void pinnvs_condense_bwd(int N, int nx, int nu, const double *restrict A,
                          const double *restrict B, const double *restrict P,
@@ -119,6 +127,9 @@ void pinnvs_condense_bwd(int N, int nx, int nu, const double *restrict A,
 typedef void (*dgemm_f)(const char *, const char *, const int *, const int *, const int *,
                         const double *, const double *, const int *, const double *,
                         const int *, const double *, double *, const int *);
+typedef void (*dgemv_f)(const char *, const int *, const int *, const double *, const double *,
+                        const int *, const double *, const int *, const double *, double *,
+                        const int *);
 typedef void (*dpotrf_f)(const char *, const int *, double *, const int *, int *);
 typedef void (*dpotrs_f)(const char *, const int *, const int *, const double *, const int *,
                          double *, const int *, int *);
@@ -139,7 +150,8 @@ typedef struct {
     const double *u_lo, *u_hi;         /* (nu) */
     const int *blk;        /* (N): block of each stage (move blocking), or NULL */
     double *X, *U;         /* outputs (N + 1, nx), (N, nu) */
-    double *out;           /* outputs [J, slack_max, qp_factorisations] */
+    double *out;           /* outputs [J, slack_max, qp_factorisations, then the seconds of
+                            * sensitivities, condensing, QP, update + cost] */
     double *P;             /* (N + 1, nx, nV), nV = nblk nu: caller zeroes it once */
     double *c;             /* (N + 1, nx) */
     double *Wx, *qx;       /* (N, nx) */
@@ -149,6 +161,7 @@ typedef struct {
     dgemm_f dgemm;
     dpotrf_f dpotrf;
     dpotrs_f dpotrs;
+    dgemv_f dgemv;
 } rti_args;
 
 long pinnvs_rti_work_size(int N, int nx, int nu, int nblk)
@@ -168,16 +181,15 @@ static void gemm_rm(dgemm_f g, int ta, int tb, int m, int n, int k, double alpha
     g(&b, &a, &n, &m, &k, &alpha, B, &ldb, A, &lda, &beta, C, &ldc);
 }
 
-static double quad(const double *H, const double *x, const double *h, int n, double *Hx)
+/* 1/2 x'Hx + h'x and Hx (H symmetric: a row-major H is its own column-major transpose) */
+static double quad(dgemv_f gemv, const double *H, const double *x, const double *h, int n,
+                   double *Hx)
 {
+    const double one = 1.0, zero = 0.0;
+    const int inc = 1;
+    gemv("N", &n, &n, &one, H, &n, x, &inc, &zero, Hx, &inc);
     double f = 0.0;
-    for (int i = 0; i < n; ++i) {
-        const double *r = H + (long)i * n;
-        double s = 0.0;
-        for (int k = 0; k < n; ++k) s += r[k] * x[k];
-        Hx[i] = s;
-        f += x[i] * (0.5 * s + h[i]);
-    }
+    for (int i = 0; i < n; ++i) f += x[i] * (0.5 * Hx[i] + h[i]);
     return f;
 }
 
@@ -207,7 +219,7 @@ static int box_qp_c(const rti_args *a, int n, const double *H, const double *h,
     }
     int nfac = 1;
     for (int it = 0; it < a->max_iter; ++it) {
-        const double f0 = quad(H, x, h, n, Hx);
+        const double f0 = quad(a->dgemv, H, x, h, n, Hx);
         int nf = 0;
         double gmax = 0.0;
         for (int i = 0; i < n; ++i) {
@@ -237,7 +249,7 @@ static int box_qp_c(const rti_args *a, int n, const double *H, const double *h,
                 xn[i] = fmin(fmax(x[i] + alpha * dx[i], lb[i]), ub[i]);
                 gd += g[i] * (xn[i] - x[i]);
             }
-            if (quad(H, xn, h, n, Hx) <= f0 + 1e-4 * gd) break;
+            if (quad(a->dgemv, H, xn, h, n, Hx) <= f0 + 1e-4 * gd) break;
             alpha *= 0.5;
         }
         if (memcmp(xn, x, sizeof(double) * n) == 0) break;
@@ -259,6 +271,7 @@ int pinnvs_rti_qp(const rti_args *a)
     double *lam = MBt + nx * nu, *lamn = lam + nx;
     double *lb = lamn + 3 * nx, *ub = lb + nV, *dU = ub + nV, *qpw = dU + nV;
     double *WP = qpw + (long)nV * nV + 6L * nV;   /* (nx, nV): blocked condensing */
+    double t0 = now_s(), t1, t2, t3;
     /* 1. cost weights and the forward sensitivities c (gaps rolled out) and P */
     memset(c, 0, sizeof(double) * nx);
     for (int i = 0; i < N; ++i) {
@@ -305,6 +318,7 @@ int pinnvs_rti_qp(const rti_args *a)
         /* the constant-term gradient at dX = c: qxc = qx + Wx c (kept in qx) */
         for (int r = 0; r < nx; ++r) qx[i * nx + r] += Wx[i * nx + r] * ci1[r];
     }
+    t1 = now_s();
     /* 3. condense */
     if (!blocked) {
         memset(M, 0, sizeof(double) * nx * nx);
@@ -372,10 +386,13 @@ int pinnvs_rti_qp(const rti_args *a)
             }
         }
     }
+    t2 = now_s();
     /* 4. regularisation, bounds, the box QP */
     if (a->reg != 0.0) {
+        /* max |H_ij| of a positive semi-definite H is its largest diagonal entry
+         * (|H_ij| <= sqrt(H_ii H_jj)): no scan of the whole matrix */
         double hmax = 0.0;
-        for (long k = 0; k < (long)nV * nV; ++k) hmax = fmax(hmax, fabs(H[k]));
+        for (int k = 0; k < nV; ++k) hmax = fmax(hmax, fabs(H[(long)k * nV + k]));
         for (int k = 0; k < nV; ++k) H[(long)k * nV + k] += a->reg * hmax;
     }
     /* the box of the steps: stage i's input Ubar_i + dU_(blk i) in [u_lo, u_hi] for every
@@ -393,6 +410,7 @@ int pinnvs_rti_qp(const rti_args *a)
     }
     const int nfac = box_qp_c(a, nV, H, h, lb, ub, dU, qpw, a->iwork);
     if (nfac < 0) return -1;
+    t3 = now_s();
     /* 5. the new iterate: U = clip(Ubar + E dU), X = Xbar + c + P dU */
     for (int i = 0; i < N; ++i) {
         const int col = blocked ? a->blk[i] * nu : i * nu;
@@ -436,5 +454,9 @@ int pinnvs_rti_qp(const rti_args *a)
     a->out[0] = J;
     a->out[1] = smax;
     a->out[2] = nfac;
+    a->out[3] = t1 - t0;
+    a->out[4] = t2 - t1;
+    a->out[5] = t3 - t2;
+    a->out[6] = now_s() - t3;
     return nfac;
 }

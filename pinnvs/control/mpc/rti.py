@@ -97,7 +97,8 @@ def _c_condense():
 def blas_pointers() -> dict | None:
     """Function pointers of SciPy's BLAS/LAPACK (``dgemm``, ``dpotrf``, ``dpotrs``: the
     OpenBLAS NumPy and SciPy use) from ``scipy.linalg.cython_blas`` / ``cython_lapack``'s
-    exported capsules, for C code that calls them without linking; None where unavailable."""
+    exported capsules, for C code that calls them without linking; None where unavailable.
+    Also ``dgemv``."""
     try:
         from scipy.linalg import cython_blas, cython_lapack
 
@@ -106,8 +107,8 @@ def blas_pointers() -> dict | None:
         ptr = ctypes.pythonapi.PyCapsule_GetPointer
         ptr.restype, ptr.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.c_char_p]
         out = {}
-        for mod, f in ((cython_blas, "dgemm"), (cython_lapack, "dpotrf"),
-                       (cython_lapack, "dpotrs")):
+        for mod, f in ((cython_blas, "dgemm"), (cython_blas, "dgemv"),
+                       (cython_lapack, "dpotrf"), (cython_lapack, "dpotrs")):
             cap = mod.__pyx_capi__[f]
             out[f] = ptr(cap, name(cap))
         return out if all(out.values()) else None
@@ -123,7 +124,7 @@ class _RTIArgs(ctypes.Structure):
                 + [(k, ctypes.c_void_p) for k in (
                     "J", "F", "Xbar", "Ubar", "eta_d", "u_ref", "wx", "wu", "Q", "R", "x_idx",
                     "x_lo", "x_hi", "rho_x", "u_lo", "u_hi", "blk", "X", "U", "out", "P", "c",
-                    "Wx", "qx", "H", "h", "work", "iwork", "dgemm", "dpotrf", "dpotrs")])
+                    "Wx", "qx", "H", "h", "work", "iwork", "dgemm", "dpotrf", "dpotrs", "dgemv")])
 
 
 def block_map(N: int, blocks) -> np.ndarray | None:
@@ -165,7 +166,7 @@ class _QPKernel:
             "wx": f(wx), "wu": f(wu), "Q": f(p.Q), "R": f(p.R), "u_ref": f(p.u_hover),
             "x_idx": np.ascontiguousarray(p.x_idx, dtype=np.intc), "x_lo": f(p.x_lo),
             "x_hi": f(p.x_hi), "rho_x": f(p.rho_x), "u_lo": f(p.u_lo), "u_hi": f(p.u_hi),
-            "out": np.zeros(3), "P": np.zeros((N + 1, nx, nV)), "c": np.zeros((N + 1, nx)),
+            "out": np.zeros(8), "P": np.zeros((N + 1, nx, nV)), "c": np.zeros((N + 1, nx)),
             "Wx": np.zeros((N, nx)), "qx": np.zeros((N, nx)), "H": np.zeros((nV, nV)),
             "h": np.zeros(nV), "work": np.zeros(lib.pinnvs_rti_work_size(N, nx, nu, nblk)),
             "iwork": np.zeros(2 * nV, dtype=np.intc)}
@@ -175,7 +176,8 @@ class _QPKernel:
                                  max_iter=int(max_iter), reg=float(reg), tol=float(tol))
         for k, v in self._keep.items():
             setattr(a, k, v.ctypes.data)
-        a.dgemm, a.dpotrf, a.dpotrs = blas["dgemm"], blas["dpotrf"], blas["dpotrs"]
+        a.dgemm, a.dpotrf, a.dpotrs, a.dgemv = (blas["dgemm"], blas["dpotrf"], blas["dpotrs"],
+                                                blas["dgemv"])
         self.out = self._keep["out"]
         self._fn = lib.pinnvs_rti_qp
         self._ref = ctypes.byref(a)
@@ -388,12 +390,18 @@ class RTISolver:
         U_bar = self._blocked_warm(np.ascontiguousarray(U_bar, dtype=float))
         eta_d = np.ascontiguousarray(eta_d, dtype=float)
         N = U_bar.shape[0]
+        t0 = time.perf_counter()
         Fx, J = self.derivs(X_bar[:N], U_bar)
+        t_derivs = time.perf_counter() - t0
         if self._c is not None:
-            X, U, cost, slack, nfac = self._kernel(N)(Fx, J, X_bar, U_bar, eta_d)
+            k = self._kernel(N)
+            X, U, cost, slack, nfac = k(Fx, J, X_bar, U_bar, eta_d)
             if nfac < 0:
                 raise np.linalg.LinAlgError("the condensed Hessian is not positive definite")
-            return X, U, {"qp_factorisations": nfac, "J": cost, "slack_max": slack}
+            # where the time went [s]: the model's F and J, then the C kernel's phases
+            # (sensitivities, condensing, box QP, update + cost)
+            return X, U, {"qp_factorisations": nfac, "J": cost, "slack_max": slack,
+                          "derivs_s": t_derivs, "c_phases_s": tuple(k.out[3:7])}
         if block_map(N, self.blocks) is not None:
             return self._iterate_blocked_numpy(X_bar, U_bar, eta_d, Fx, J)
         return self._iterate_numpy(X_bar, U_bar, eta_d, Fx, J)
