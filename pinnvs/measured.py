@@ -86,7 +86,7 @@ from .control.base import Observation
 from .frames import R_BODY_CAM_NOMINAL, quat_to_rotmat, rotmat_to_euler
 from .params import TABLE_I, MultirotorParams
 
-__all__ = ["ADVSStateEstimator", "advs_states_from_log", "advs_input", "advs_inputs_from_log",
+__all__ = ["ADVSStateEstimator", "advs_states_from_log", "smooth_pixel_states", "advs_input", "advs_inputs_from_log",
            "wrench_from_advs_input", "euler_rates_from_body_rates", "marker_height_m",
            "range_height_m", "H_SOURCES"]
 
@@ -417,6 +417,76 @@ def _frame_times(log) -> tuple[np.ndarray, np.ndarray]:
     return t[first], new
 
 
+def smooth_pixel_states(eta: np.ndarray, valid: np.ndarray, image_t: np.ndarray,
+                        new_frame: np.ndarray, n_points: int = 4, window_s: float = 0.2,
+                        order: int = 2, max_frame_gap_s: float = 0.1) -> np.ndarray:
+    """Offline (non-causal) pixels and pixel rates for a logged flight: a local polynomial fit
+    (Savitzky–Golay on the frames' own times) in place of the causal 2-point difference.
+
+    For system identification from a log, not for a controller: a controller must be causal,
+    a data set made after the flight need not be. Why it matters: the causal rate
+    ``d_k = (r_k - r_(k-1)) / dt`` shares ``r_k`` with the next rate, so the pixel noise of a
+    one-step pair ``(eta_j, eta_(j+1))`` is correlated (-0.5) between state and target; where
+    that noise outweighs the signal (Gazebo's 0.5 px corners give ~35 px/s of rate noise at
+    50 Hz, the motion a few px/s), a model fitted to the pairs learns that the pixel velocity
+    vanishes in one step. A fit over a window of frames has ~10x less noise and none of that
+    shared-sample correlation at one step.
+
+    At each frame ``k`` of a visible stretch (frames at most ``max_frame_gap_s`` apart), a
+    polynomial of degree ``order`` in ``t - t_k`` is fitted by least squares to the frames within
+    ``window_s / 2`` of ``t_k`` (fewer at a stretch's ends; a frame with fewer than
+    ``order + 2`` frames around it is left invalid); its value and slope give ``r`` [px] and
+    ``r_dot`` [px/s] at ``t_k``. Rows take their frame's values (a repeated frame holds them).
+
+    Args:
+        eta: ``(N, 4n+8)`` states of :func:`advs_states_from_log` (causal), changed in a copy;
+        valid: ``(N,)``; image_t, new_frame: ``(N,)`` the rows' frame times [s] and whether a
+        row starts a new frame (:func:`_frame_times`).
+    Returns:
+        ``(eta_smoothed, valid)``: a row whose frame could not be fitted is invalid.
+    """
+    lay = StateLayout(int(n_points))
+    if not window_s > 0:
+        raise ValueError(f"window_s [s] must be > 0, got {window_s!r}")
+    out = np.array(eta, dtype=float, copy=True)
+    ok = np.array(valid, dtype=bool, copy=True)
+    seen = np.all(np.isfinite(out[:, lay.r]), axis=1)
+    rows = np.flatnonzero(np.asarray(new_frame, bool) & seen)
+    if rows.size == 0:
+        return out, ok
+    tf = np.asarray(image_t, float)[rows]
+    rf = out[rows][:, lay.r]
+    # stretches of frames without a gap, or a frame without the marker, between them
+    frame_of_row = np.maximum.accumulate(np.where(np.asarray(new_frame, bool),
+                                                  np.arange(len(out)), 0))
+    brk = np.ones(rows.size, dtype=bool)
+    if rows.size > 1:
+        unseen_between = np.array([not seen[a:b].all() for a, b in zip(rows[:-1], rows[1:])])
+        brk[1:] = (np.diff(tf) > max_frame_gap_s) | unseen_between
+    seg = np.cumsum(brk)
+    r_s = np.full_like(rf, np.nan)
+    rd_s = np.full_like(rf, np.nan)
+    half = 0.5 * window_s
+    for k in range(rows.size):
+        m = (seg == seg[k]) & (np.abs(tf - tf[k]) <= half + 1e-9)
+        if m.sum() < order + 2:
+            continue
+        dt = tf[m] - tf[k]
+        V = np.vander(dt, order + 1, increasing=True)
+        coef, *_ = np.linalg.lstsq(V, rf[m], rcond=None)
+        r_s[k], rd_s[k] = coef[0], coef[1]
+    pos = np.full(len(out), -1)
+    pos[rows] = np.arange(rows.size)
+    k_of_row = pos[frame_of_row]
+    has = (k_of_row >= 0) & seen
+    kk = k_of_row[has]
+    out[np.flatnonzero(has)[:, None], np.r_[lay.r][None, :]] = r_s[kk]
+    out[np.flatnonzero(has)[:, None], np.r_[lay.r_dot][None, :]] = rd_s[kk]
+    fitted = np.zeros(len(out), dtype=bool)
+    fitted[np.flatnonzero(has)] = np.all(np.isfinite(rd_s[kk]), axis=1)
+    return out, ok & fitted
+
+
 def advs_inputs_from_log(log) -> np.ndarray:
     """``u_bar`` ``(N, 6)`` [N, N m] of every row (:func:`advs_input` on the logged thrust,
     moments and attitude estimate)."""
@@ -427,7 +497,8 @@ def advs_inputs_from_log(log) -> np.ndarray:
 
 
 def advs_states_from_log(log, estimator: ADVSStateEstimator | None = None,
-                         return_h_source: bool = False, **kwargs) -> tuple[np.ndarray, ...]:
+                         return_h_source: bool = False, smooth_window_s: float | None = None,
+                         **kwargs) -> tuple[np.ndarray, ...]:
     """Run :class:`ADVSStateEstimator` over a log's measured columns (never ``log.truth``).
 
     Args:
@@ -435,6 +506,9 @@ def advs_states_from_log(log, estimator: ADVSStateEstimator | None = None,
         estimator: the estimator to run (it is reset first); default one built from the
             sidecar (``f``, ``marker_size``, ``R_body_cam``, ``t_body_cam``, ``t_body_range``)
             and ``kwargs``.
+        smooth_window_s: when given, the pixels and pixel rates are replaced by the offline
+            fit of :func:`smooth_pixel_states` over frames within this window [s] (for data
+            sets made after a flight; None: the causal estimate a controller has).
     Returns:
         ``t (N,)`` [s], ``eta (N, 4n+8)``, ``u (N, 6)`` [N, N m] (:func:`advs_inputs_from_log`),
         ``valid (N,)`` bool; with ``return_h_source``, also ``h_source (N,)``: which sensor
@@ -459,7 +533,7 @@ def advs_states_from_log(log, estimator: ADVSStateEstimator | None = None,
         raise TypeError("pass either an estimator or its keyword arguments, not both")
     estimator.reset()
     t = log.t
-    image_t, _ = _frame_times(log)
+    image_t, new_frame = _frame_times(log)
     P, V, Q, W = log.p_world, log.v_world, log.q_wb, log.w_body
     UV = log.pixels
     vis = (log.col("visible") > 0.5) if "visible" in log.data.columns else \
@@ -476,6 +550,10 @@ def advs_states_from_log(log, estimator: ADVSStateEstimator | None = None,
         eta[k] = estimator.update(obs)
         valid[k] = estimator.valid
         src[k] = estimator.h_source
+    if smooth_window_s:
+        eta, valid = smooth_pixel_states(eta, valid, image_t, new_frame,
+                                         estimator.layout.n_points, smooth_window_s,
+                                         max_frame_gap_s=estimator.max_frame_gap_s)
     if return_h_source:
         return t, eta, advs_inputs_from_log(log), valid, src
     return t, eta, advs_inputs_from_log(log), valid

@@ -493,6 +493,13 @@ class TransitionConfig:
         h_sources: where a kept sample's height may come from (:mod:`pinnvs.measured`:
             ``"range"``, ``"coast"``, ``"marker"``); default the range sensor only.
         rate_filter_tau_s: the pixel-rate filter of the estimator [s] (0: 2-point difference).
+        smooth_window_s: D's pixels and pixel rates from the offline local-polynomial fit of
+            :func:`pinnvs.measured.smooth_pixel_states` over this window [s] (0: the causal
+            estimate). Default 0.12 s (7 frames at 50 Hz): the causal 2-point rate's noise is
+            shared between a pair's state and target (correlation -0.5) and outweighs the
+            motion at one step, so a model fitted to it learns that the pixel velocity vanishes
+            (measured on Gazebo pool flights: slope of the next rate on the current 0.99 with the
+            fit, -0.01 without; the nominal model's one-step rate residual 3.0 against 36.6 px/s).
         log_hz: log rate [Hz]; steps: pair offsets ``s`` (``T = s / log_hz``; ``s > 1`` holds
             the first input over the whole step, an approximation).
         gazebo_fraction: the Gazebo share of D's training subsets,
@@ -518,6 +525,7 @@ class TransitionConfig:
     camera: str = "projected"
     h_sources: tuple[str, ...] = ("range", "coast")
     rate_filter_tau_s: float = 0.0
+    smooth_window_s: float = 0.12
     log_hz: float = 50.0
     steps: tuple[int, ...] = (1,)
     gazebo_fraction: float = 0.1
@@ -546,6 +554,9 @@ class TransitionConfig:
         if not self.h_sources or bad:
             raise ValueError(f"TransitionConfig.h_sources must name some of 'range', 'coast', "
                              f"'marker', got {self.h_sources!r}")
+        if not self.smooth_window_s >= 0:
+            raise ValueError(f"TransitionConfig.smooth_window_s must be >= 0 s, got "
+                             f"{self.smooth_window_s!r}")
         if not self.rate_filter_tau_s >= 0:
             raise ValueError(f"TransitionConfig.rate_filter_tau_s must be >= 0 s, got "
                              f"{self.rate_filter_tau_s!r}")
@@ -626,11 +637,13 @@ def fly_flight(spec: FlightSpec, config: TransitionConfig, truth: bool = False):
 
 def transitions_from_log(log, steps=(1,), n_points: int = 4,
                          h_sources=("range", "coast"), rate_filter_tau_s: float = 0.0,
-                         level_camera: bool = True) -> dict[str, np.ndarray]:
+                         level_camera: bool = True, smooth_window_s: float = 0.0
+                         ) -> dict[str, np.ndarray]:
     """Eq. 18's pairs from one log's measured columns
     (:func:`pinnvs.measured.advs_states_from_log`), with the pixels of the virtual level camera
     by default (``level_camera``): the state the NMPC hands its model, so that a model is
-    trained on the state it is used on.
+    trained on the state it is used on. ``smooth_window_s > 0``: pixels and rates from the
+    offline fit (:func:`pinnvs.measured.smooth_pixel_states`).
 
     A pair ``(eta[j], u[j], eta[j+s])`` is kept when every sample ``j .. j+s`` is valid and
     has its height from one of ``h_sources`` (default: the range sensor, read or coasted; the
@@ -641,7 +654,8 @@ def transitions_from_log(log, steps=(1,), n_points: int = 4,
 
     t, eta, u, valid, src = advs_states_from_log(log, return_h_source=True, n_points=n_points,
                                                  rate_filter_tau_s=rate_filter_tau_s,
-                                                 level_camera=level_camera)
+                                                 level_camera=level_camera,
+                                                 smooth_window_s=smooth_window_s or None)
     valid = valid & np.isin(src, list(h_sources))
     dt = float(log.meta["dt"])
     c = np.concatenate([[0], np.cumsum(~valid)])   # invalid samples before each index
@@ -816,7 +830,8 @@ def _build_transition_columns(config, plan, folder: Path | None, progress: bool
         if folder is not None:
             save_log(log, _log_path(folder, spec))
         tr = transitions_from_log(log, config.steps, config.n_points, config.h_sources,
-                                  config.rate_filter_tau_s)
+                                  config.rate_filter_tau_s,
+                                  smooth_window_s=config.smooth_window_s)
         m = tr["T_s"].size
         parts.append({"flight": np.full(m, spec.index, dtype=np.int64),
                       "source": np.full(m, spec.source, dtype="<U6"),
