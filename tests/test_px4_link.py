@@ -26,6 +26,36 @@ from pinnvs.sim.trajectories import make_trajectory
 
 HOVER = TABLE_I.hover_thrust_N
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
+#: vehicle time [s] the setpoints stream before OFFBOARD is requested: PX4 engages after more
+#: than COM_OF_ENGAGE_T = 1 s of stream; a margin of 0.5 s so that a late first setpoint on a
+#: loaded machine does not make the request come too early (the rule itself is tested below)
+PRESTREAM_S = 1.5
+
+
+def realtime_speed(base: float) -> float:
+    """The autopilot's simulated seconds per wall second for a real-time test: ``base`` on a
+    quiet machine, slowed in proportion to the load (down to a quarter) when the CPUs are
+    oversubscribed, so that each process gets the wall time its vehicle-time rates need (the
+    50 Hz setpoint stream, the 1 s stream-loss timeout, the camera frames). Every assertion is
+    on the vehicle's clock, so the same assertions hold at any speed; only the wall time of
+    the test grows."""
+    import os
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        return base
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return base * float(np.clip(cpus / max(load, 1e-9), 0.25, 1.0))
+
+
+def mode_now(fc, mode, wall_s: float = 10.0):
+    """The mode the autopilot reports after a command: its HEARTBEAT follows the ACK; on a
+    loaded machine it may take longer than the backend's own 0.3 s wait to arrive, so wait
+    for it up to ``wall_s`` wall seconds (receiving only); return the telemetry's mode."""
+    deadline = time.monotonic() + wall_s
+    while fc.telemetry().mode is not mode and time.monotonic() < deadline:
+        fc._pump(0.01)
+    return fc.telemetry().mode
 
 
 def stream_for(fc, seconds: float, **setpoint):
@@ -95,7 +125,7 @@ def test_inprocess_rules_setpoints_and_refusals():
 
 def _pid_flight(fc, duration_s=8.0):
     # no trajectory: the companion gets frames and AGV odometry from the world's channel
-    return fly_offboard(fc, ImagePID(altitude_m=4.0), duration_s)
+    return fly_offboard(fc, ImagePID(altitude_m=4.0), duration_s, prestream_s=PRESTREAM_S)
 
 
 def _nominal_pixels(log, path) -> np.ndarray:
@@ -150,7 +180,7 @@ def test_inprocess_pid_flight_is_deterministic_and_tracks():
 @pytest.fixture
 def hovering_autopilot():
     timing = Px4Timing(com_of_loss_t=1.0, com_fail_act_t=1.0, com_disarm_land=0.5)
-    fc = MavlinkFlight.spawn(speed=2.0, start_altitude_m=2.0, timing=timing)
+    fc = MavlinkFlight.spawn(speed=realtime_speed(2.0), start_altitude_m=2.0, timing=timing)
     try:
         fc.connect(timeout_s=20.0)
         yield fc
@@ -171,20 +201,24 @@ def test_mavlink_offboard_rules_conventions_and_failsafe(hovering_autopilot):
     assert info.value.result is CommandResult.TEMPORARILY_REJECTED
     assert fc.telemetry().mode is Px4Mode.HOLD
     # ... and accepted once setpoints have streamed at 50 Hz for more than a second
-    stream_for(fc, 1.1)
+    stream_for(fc, PRESTREAM_S)
     fc.start_offboard()
-    assert fc.telemetry().mode is Px4Mode.OFFBOARD
+    assert mode_now(fc, Px4Mode.OFFBOARD) is Px4Mode.OFFBOARD
     # conventions on the wire: FLU yaw rate +0.5 rad/s, then roll +0.1 rad, come back as such
     tel = stream_for(fc, 1.0, w_body=np.array([0.0, 0.0, 0.5]), thrust_N=HOVER)
     assert tel.w_body[2] == pytest.approx(0.5, abs=0.05)
     tel = stream_for(fc, 1.0, thrust_N=HOVER, q_wb=euler_to_quat(0.1, 0.0, 0.0))
+    # the last setpoint, sent after the companion saw the vehicle at t_last: the autopilot
+    # receives it at t_last or later, so the failsafe is due COM_OF_LOSS_T after t_last at the
+    # earliest (judged on the vehicle's clock, not on how fast this process runs)
+    t_last = fc.telemetry().t
+    fc.send_attitude_target(thrust_N=HOVER, q_wb=euler_to_quat(0.1, 0.0, 0.0))
     roll, pitch, yaw = quat_to_euler(tel.q_wb)
     assert roll == pytest.approx(0.1, abs=0.02) and abs(pitch) < 0.02
     assert abs(yaw) < 0.06                   # back to the commanded heading (east) after the yaw
     assert tel.thrust_N == pytest.approx(HOVER, rel=1e-5)       # normalised and back
     assert abs(tel.moments_body_Nm[0]) < 0.05
     # stream loss: nothing for COM_OF_LOSS_T = 1 s -> failsafe HOLD, then LAND, then disarm
-    t_last = fc.telemetry().t
     tel, _ = wait_until(fc, lambda s: s.failsafe, limit_s=3.0, step_s=0.02)
     assert tel.mode is Px4Mode.HOLD
     assert 0.95 <= tel.t - t_last <= 1.25      # COM_OF_LOSS_T, to within a tick or two
@@ -229,9 +263,9 @@ def test_mavlink_malformed_input_is_ignored(hovering_autopilot):
     tel = fc.wait(0.5)
     assert tel.t > tel0.t and tel.mode is Px4Mode.HOLD and tel.armed
     assert tel.p_world[2] == pytest.approx(2.0, abs=0.1)
-    stream_for(fc, 1.1)
+    stream_for(fc, PRESTREAM_S)
     fc.start_offboard()
-    assert fc.telemetry().mode is Px4Mode.OFFBOARD
+    assert mode_now(fc, Px4Mode.OFFBOARD) is Px4Mode.OFFBOARD
 
 
 def test_autopilot_counts_and_drops_malformed_datagrams():
@@ -293,9 +327,14 @@ NOISE = "pixel_noise:sigma_px=0.5"
 def test_pid_flight_through_mavlink_on_loopback():
     # pixel noise is switched on in the world (the autopilot process): it must show up in the
     # pixels the companion logged, which came over the camera channel
-    fc = MavlinkFlight.spawn(speed=1.0, start_altitude_m=4.0, trajectory="lemniscate",
-                             radius_m=1.0, agv_speed_mps=0.5, effects=[NOISE])
+    fc = MavlinkFlight.spawn(speed=realtime_speed(1.0), start_altitude_m=4.0,
+                             trajectory="lemniscate", radius_m=1.0, agv_speed_mps=0.5,
+                             effects=[NOISE])
     try:
+        # a frame due by the tick is waited for up to 1 s of wall time (not 50 ms): on a
+        # loaded machine the world's process may be a moment late with it, and a stale frame
+        # would show in the pixel scatter asserted below (on a quiet machine it comes in ms)
+        fc.camera_link().wait_s = 1.0
         log = _pid_flight(fc)
         tel = fc.wait(0.1)
         assert tel.mode is Px4Mode.HOLD and tel.armed and not tel.failsafe
