@@ -25,8 +25,14 @@ tx ty tz tvx tvy  m, m/s   optional: target (ground vehicle) position and veloci
 Sidecar keys: ``mass`` [kg], ``inertia`` [Jx, Jy, Jz] [kg m^2], ``g`` [m/s^2], ``dt`` [s],
 and, when image columns are present, ``f`` [px], ``width``, ``height`` [px]. Optional keys the
 diagnosis reads are validated too (:data:`OPTIONAL_META`: ``arm_length``, ``max_rotor_thrust``,
-``R_body_cam`` ...), and ``airborne`` (``false``: a log on the ground, e.g. a PX4 log before
-take-off, whose thrust need not be positive and on which nothing is diagnosed). Other keys
+``R_body_cam`` ...), ``airborne`` (``false``: a log on the ground, e.g. a PX4 log before
+take-off, whose thrust need not be positive and on which nothing is diagnosed), and
+``estimator``, the state estimator whose errors are in the logged states
+(:data:`ESTIMATOR_KINDS`): ``{"kind": "ekf", "correlation_time_s": 0.5}`` declares errors
+correlated over that time [s] (an EKF or complementary filter integrating the IMU between
+its corrections), ``{"kind": "white"}`` white ones (what the diagnosis assumes without the
+key). The diagnosis's verdict then counts a noise floor that is mostly random walk as the
+estimator's (:mod:`pinnvs.diagnose.verdict`). Other keys
 are kept (``source``, ``seed``, ``controller`` ...). A PX4 ``.ulg`` file is read by
 :func:`pinnvs.px4.ulog.ulog_to_log` (no sidecar needed).
 
@@ -51,7 +57,8 @@ __all__ = ["REQUIRED_COLUMNS", "IMAGE_COLUMNS", "TARGET_COLUMNS", "OPTIONAL_COLU
            "FlightLog", "LogError", "load_log", "save_log", "validate_frame", "validate_meta",
            "validate_units", "sidecar_path", "QUAT_NORM_TOL", "DT_TOL", "HOVER_RATIO_RANGE",
            "PLAUSIBLE_ABS", "META_RANGE", "OPTIONAL_META", "write_text_atomic",
-           "read_sidecar", "vehicle_sidecar", "params_from_sidecar"]
+           "read_sidecar", "vehicle_sidecar", "params_from_sidecar", "ESTIMATOR_KINDS",
+           "ESTIMATOR_CORRELATION_RANGE_S"]
 
 REQUIRED_COLUMNS = ("t", "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz",
                     "wx", "wy", "wz", "thrust", "mx", "my", "mz")
@@ -105,6 +112,14 @@ OPTIONAL_META = {
     "t_body_cam_m": ("m", (3,), (-10.0, 10.0)),
     "t_body_range": ("m", (3,), (-10.0, 10.0)),
 }
+#: The sidecar's ``estimator`` key: kind -> what it declares. ``correlation_time_s`` [s], in
+#: :data:`ESTIMATOR_CORRELATION_RANGE_S`, is required for ``"ekf"``.
+ESTIMATOR_KINDS = {
+    "white": "the logged states' errors are white (the default without the key)",
+    "ekf": "the logged states' errors are correlated over correlation_time_s [s] (an EKF or "
+           "complementary filter integrating the IMU between its corrections)",
+}
+ESTIMATOR_CORRELATION_RANGE_S = (1e-3, 600.0)
 #: Relative tolerance of the rigid body's triangle inequality on the principal inertia.
 INERTIA_TRIANGLE_TOL = 0.01
 
@@ -384,6 +399,31 @@ def validate_meta(meta: Any, has_image: bool = False) -> None:
         elif rng is not None and np.any((a < rng[0]) | (a > rng[1])):
             raise LogError(f"sidecar key '{key}' [{unit}] = {a.tolist()} is outside the "
                            f"plausible range [{rng[0]:g}, {rng[1]:g}] {unit} per component")
+    if "estimator" in meta:
+        _validate_estimator(meta["estimator"])
+
+
+def _validate_estimator(est: Any) -> None:
+    """The sidecar's ``estimator`` key (:data:`ESTIMATOR_KINDS`); raise :class:`LogError`."""
+    if not isinstance(est, dict):
+        raise LogError(f"sidecar key 'estimator' must be an object such as {{\"kind\": \"ekf\", "
+                       f"\"correlation_time_s\": 0.5}}, got {est!r:.80}")
+    kind = est.get("kind")
+    if kind not in ESTIMATOR_KINDS:
+        raise LogError(f"sidecar key 'estimator': 'kind' must be one of "
+                       f"{', '.join(map(repr, ESTIMATOR_KINDS))}, got {kind!r:.40}")
+    extra = set(est) - {"kind", "correlation_time_s"}
+    if extra:
+        raise LogError(f"sidecar key 'estimator' has unknown key(s) {sorted(extra)!r:.80}; "
+                       f"known: 'kind', 'correlation_time_s' [s]")
+    if kind == "ekf":
+        if "correlation_time_s" not in est:
+            raise LogError("sidecar key 'estimator' of kind 'ekf' needs 'correlation_time_s' "
+                           "[s]: the time over which the estimator's errors are correlated")
+        _meta_number("estimator.correlation_time_s", est["correlation_time_s"], "s",
+                     ESTIMATOR_CORRELATION_RANGE_S)
+    elif "correlation_time_s" in est:
+        raise LogError("sidecar key 'estimator' of kind 'white' takes no 'correlation_time_s'")
 
 
 def _finite_float(v: Any) -> bool:

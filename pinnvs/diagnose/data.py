@@ -104,6 +104,10 @@ class LogData:
     #: the logged commands mixed into rotor thrusts: which intervals were not achievable
     #: (:func:`pinnvs.diagnose.achievable.check_commands`)
     commands: "Commands | None" = None
+    #: the state estimator the sidecar declares (its ``estimator`` key, validated by
+    #: :func:`pinnvs.logs.validate_meta`): ``{"kind": "ekf", "correlation_time_s": ...}``
+    #: when its errors are correlated; ``None`` when the sidecar says nothing
+    estimator: dict | None = None
 
     def __len__(self) -> int:
         return len(self.sig)
@@ -550,7 +554,9 @@ def prepare(log: FlightLog, smooth_s: float = 0.4, model=None) -> LogData:
     noise_src = {c: noise_src[c] for c in (*CHANNELS, "pixel_accel_residual")
                  if c in noise_src}
     return LogData(sig=sig, meas=meas, window=window, floor=floor, sigma_meas=sigma,
-                   noise_src=noise_src, commands=commands)
+                   noise_src=noise_src, commands=commands,
+                   estimator=dict(meta["estimator"]) if isinstance(meta.get("estimator"), dict)
+                   else None)
 
 
 def channel_names() -> tuple[str, ...]:

@@ -71,6 +71,13 @@ is in the raw error before and after alike, and no model removes it: when the fl
 comparable with the effect, a raw error cannot halve however right the model, while the error
 beyond noise can.
 
+**Must not worsen.** A finding that raises another channel's held-out error (by more than
+10 % and by more than half that channel's noise floor, against the model with the other
+effects refitted without it) is not accepted as it is: its status is ``worsens``, it is left
+out of the model and the verdict counts it as evidence of something the catalog lacks. One
+parameter standing in for two effects does this (a thrust scale fitted to a moment
+shortfall scales the thrust too).
+
 **Explained share** (``explained_fraction``). For each effect, on the held-out rows of the
 channels it acts on (translational, rotational, pixel): the residual power with all the other
 selected effects, minus that with this one added too, divided by the residual power of the
@@ -111,7 +118,9 @@ class Finding:
     """What diagnosis says about one effect."""
 
     name: str
-    status: str                     #: significant | ambiguous | not significant | cannot tell | unavailable
+    #: significant | ambiguous | not significant | cannot tell | unavailable | out of bounds |
+    #: cancels | worsens
+    status: str
     #: held-out residual power (in the channels it acts on) that adding this effect to all
     #: the other selected ones removes, divided by that power before any effect
     explained_fraction: float
@@ -328,7 +337,7 @@ class Fit:
 
 
 def fit_selected(D: Design, ld: LogData, search: Search, rows: Rows, th: Thresholds,
-                 seed: int = 0) -> Fit:
+                 seed: int = 0, base: Model | None = None) -> Fit:
     """Phase 5: the selected effects fitted and judged.
 
     In order: terms a typical magnitude would not show on this flight are undetermined (left
@@ -337,7 +346,9 @@ def fit_selected(D: Design, ld: LogData, search: Search, rows: Rows, th: Thresho
     with no term ``min_t`` standard deviations from zero is dropped; an effect whose final
     fit beside the others leaves its physical bounds is "out of bounds"; an effect whose
     addition removes less than ``min_share`` of the held-out residual in its channels is
-    "not significant" (what it fitted does not carry over). Each drop refits the rest."""
+    "not significant" (what it fitted does not carry over); with ``base`` given, an effect
+    that raises another channel's held-out error (:func:`worsening`) "worsens". Each drop
+    refits the rest."""
     selected = list(search.selected)
     unvalidated = dict(search.unvalidated)
     train, test = rows.train, rows.test
@@ -426,8 +437,86 @@ def fit_selected(D: Design, ld: LogData, search: Search, rows: Rows, th: Thresho
         std_all, std_prof = _bootstrap(D, selected, train, rng)
         stds = std_of(selected, std_all, std_prof)
         shares = {nm: share(nm) for nm in search.names}
+    # must not worsen: a finding that raises another channel's held-out error is not
+    # accepted as it is (see worsening); it is dropped, the rest fitted again
+    if base is not None:
+        floors = None
+        while selected:
+            if floors is None:
+                fl_comp = heldout_floor(ld, rows.split, models=(base,))
+                floors = {k: channel_floor(fl_comp[c], c) for k, c in _ERROR_CHANNEL.items()
+                          if c in fl_comp}
+            worse = worsening(ld, base, selected, lambda sel: fit(sel)[1], rows.t_rows, floors)
+            if not worse:
+                break
+            nm, (ch, e_without, e_with) = max(worse.items(),
+                                                key=lambda kv: kv[1][2] / kv[1][1])
+            unvalidated[nm] = ("worsens", _worsens_message(nm, shares[nm], ch, e_without,
+                                                           e_with, floors.get(ch)))
+            selected = [s_ for s_ in selected if s_ != nm]
+            beta, coefs = fit(selected)
+            std_all, std_prof = _bootstrap(D, selected, train, rng)
+            stds = std_of(selected, std_all, std_prof)
+            shares = {nm: share(nm) for nm in search.names}
     return Fit(selected=selected, coefs=coefs, stds=stds, shares=shares,
                undetermined=undetermined, unvalidated=unvalidated)
+
+
+#: a finding worsens a channel when that channel's held-out RMS error with it is above the
+#: error without it (the others refitted) by more than this share ...
+WORSEN_SHARE = 0.1
+#: ... and by more than this many of the channel's held-out noise floors
+#: (``sqrt(with^2 - without^2)``): a rise the noise of a 6 s held-out part cannot make
+WORSEN_FLOORS = 0.5
+
+#: error channel -> its unit, for the messages
+_ERROR_UNIT = {"translational": "m/s^2", "rotational": "rad/s^2", "pixel": "px",
+               "pixel_accel": "px/s^2"}
+
+
+def worsening(ld: LogData, base: Model, selected: Sequence[str], coefs_of,
+              t_rows: np.ndarray, floors: dict[str, float]
+              ) -> dict[str, tuple[str, float, float]]:
+    """The per-channel "must not worsen" rule: for each selected effect, the error channel
+    whose held-out RMS error it raises most, as ``{effect: (channel, without, with)}``, for
+    the effects that raise one by more than :data:`WORSEN_SHARE` and :data:`WORSEN_FLOORS`
+    floors. "With" is the model with every selected effect, "without" the model with the
+    others refitted without it (``coefs_of(names)`` -> coefficients per effect).
+
+    One parameter that stands in for two effects does this: a thrust scale fitted to a
+    moment shortfall (random torques) scales the thrust too, and the translational error
+    rises (0.209 -> 0.293 m/s^2 on such a flight) while the rotational one falls. That is
+    not a finding as it is, but evidence of an effect the catalog lacks."""
+    def errors(sel):
+        co = coefs_of(list(sel))
+        model = AugmentedModel(base, [FittedEffect(nm, co[nm], {}) for nm in sel])
+        return _error(residuals(ld, model), t_rows)
+
+    e_all = errors(selected)
+    out = {}
+    for nm in selected:
+        e_wo = errors([o for o in selected if o != nm])
+        worst = None
+        for ch, e in e_all.items():
+            e0, fl = e_wo.get(ch, np.nan), floors.get(ch, np.nan)
+            if not (np.isfinite(e) and np.isfinite(e0) and np.isfinite(fl)):
+                continue
+            if e > (1.0 + WORSEN_SHARE) * e0 and np.sqrt(e ** 2 - e0 ** 2) > WORSEN_FLOORS * fl:
+                if worst is None or e / e0 > worst[2] / worst[1]:
+                    worst = (ch, float(e0), float(e))
+        if worst is not None:
+            out[nm] = worst
+    return out
+
+
+def _worsens_message(nm: str, share: float, ch: str, without: float, with_: float,
+                     floor: float | None) -> str:
+    unit = _ERROR_UNIT.get(ch, "")
+    fl = f", floor {floor:.3g}" if floor is not None and np.isfinite(floor) else ""
+    return (f"explains {100 * share:.1f} % of the held-out residual in its channels but raises "
+            f"the held-out {ch} error from {without:.3g} to {with_:.3g} {unit}{fl}: one "
+            f"parameter standing in for more than one effect; not a finding as it is, but "
+            f"evidence of something the catalog lacks (left out of the model)")
 
 
 def excitation(D: Design, names: Sequence[str], train: np.ndarray) -> dict[str, float]:
@@ -591,7 +680,7 @@ def diagnose(log: FlightLog | LogData, library: Sequence[str] | None = None,
     rows = screen_intervals(ld, D, chk.names, fit_fraction)
     search = search_effects(D, ld, chk.names, rows, min_share=th.min_share,
                             min_floor=th.min_floor, ambiguity_ratio=th.ambiguity_ratio)
-    fit = fit_selected(D, ld, search, rows, th, seed)
+    fit = fit_selected(D, ld, search, rows, th, seed, base=base)
     exc = excitation(D, search.names, rows.train)
     fitted = fit.fitted()
     # fitted coefficients are in whitened units already unwhitened: regressors were divided by

@@ -40,7 +40,7 @@ DPI = 100
 
 _STATUS_CLASS = {"significant": "sig", "ambiguous": "amb", "not significant": "ns",
                  "cannot tell": "ct", "unavailable": "na", "out of bounds": "na",
-                 "cancels": "na"}
+                 "cancels": "na", "worsens": "na"}
 
 _CSS = """
 body{font-family:-apple-system,"Segoe UI",Helvetica,Arial,sans-serif;margin:0;

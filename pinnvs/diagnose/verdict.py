@@ -20,17 +20,24 @@ the two apart. So a floor of the fitted model that is mostly random walk (more t
 floor's white part alone, bounded above by a model-free white-noise estimate (second
 differences of the logged ``v`` or ``w`` themselves), and the verdict says why, adding when
 the floor moves with the model (the base model's floor more than :data:`FLOOR_MOVE_MAX` times
-the fitted one's: it held dynamics the effects explain). Samples of unachievable commands
+the fitted one's: it held dynamics the effects explain). **Declared estimator errors.** A sidecar whose
+``estimator`` key declares correlated errors (``{"kind": "ekf", "correlation_time_s": tau}``,
+:data:`pinnvs.logs.ESTIMATOR_KINDS`) says where the random walk comes from: the channel is
+then judged against its whole floor, unless the floor moves with the model (dynamics, not the
+estimator) or ``tau`` is too short to look like a random walk at the floor's lags
+(:func:`declared_correlated`). The declaration does not let the floor grow: a missing force
+larger than the floor (gusts) stays unexplained. Samples of unachievable commands
 (:mod:`pinnvs.diagnose.achievable`) are left out of these estimates too.
 
 The whole log is
 
-* **explained**: every channel explained and no fit outside its bounds or cancelling another;
+* **explained**: every channel explained and no fit outside its bounds, cancelling another
+  or worsening another channel (:data:`FLAGGED_STATUSES`);
 * **not explained by the catalog**: some channel unexplained beyond its whole floor and, in
   every such channel, the effects found removed less than half of the error beyond the
   (judged) floor -- or the commands were unachievable in most of the log;
 * **partly unexplained** otherwise (which channels, where, what the leftover follows; which
-  fits were out of bounds or cancelled another), a channel within 2x its whole floor but not
+  fits were out of bounds, cancelled another or worsened a channel), a channel within 2x its whole floor but not
   of its white part included: its floor's random walk may be an estimator's wandering error
   (then the log is explained) or dynamics the catalog lacks, which this log cannot tell.
 """
@@ -43,11 +50,11 @@ from scipy.signal import savgol_coeffs
 from scipy.stats import spearmanr
 
 from .compare import flight_phases, regime_variables, residuals
-from .data import (RESOLUTION, LogData, channel_floor, error_beyond_noise, integrated_residual,
-                   mask_unachievable, rate_noise, robust_noise_sigma)
+from .data import (RESOLUTION, WALK_LAGS, LogData, channel_floor, error_beyond_noise,
+                   integrated_residual, mask_unachievable, rate_noise, robust_noise_sigma)
 
-__all__ = ["EXPLAINED_RATIO", "WALK_SHARE_MAX", "FLOOR_MOVE_MAX", "Verdict", "judge",
-           "floor_character"]
+__all__ = ["EXPLAINED_RATIO", "WALK_SHARE_MAX", "FLOOR_MOVE_MAX", "FLAGGED_STATUSES", "Verdict",
+           "judge", "floor_character", "declared_correlated"]
 
 #: a channel is explained when its error after the fit is within this many noise floors
 EXPLAINED_RATIO = 2.0
@@ -58,6 +65,10 @@ WALK_SHARE_MAX = 0.5
 FLOOR_MOVE_MAX = 1.5
 #: above this share of unachievable (left-out) commands the log is not explained
 MAX_EXCLUDED_SHARE = 0.5
+
+#: finding statuses that are evidence of something the catalog lacks: a fit outside its
+#: physical bounds, one accepted mainly by cancelling another, one that worsens a channel
+FLAGGED_STATUSES = ("out of bounds", "cancels", "worsens")
 
 _RATE_CHANNEL = {"translational": "accel_world", "rotational": "alpha_body"}
 _ERROR_KEY = {"translational": "accel_world", "rotational": "alpha_body", "pixel": "pixel",
@@ -72,7 +83,8 @@ _LOG_STATE = {"accel_world": "v_world", "alpha_body": "w_body"}
 class Verdict:
     """See the module docstring. ``channels``: per error channel, ``error_after``,
     ``floor``, ``judged_floor`` (the floor it is judged against), ``ratio``, ``explained``,
-    ``note`` (why the floor was not taken as noise), ``where`` and ``follows``."""
+    ``declared_estimator`` (the floor's random walk counted as the sidecar's estimator's),
+    ``note`` (why the floor was or was not taken as noise), ``where`` and ``follows``."""
 
     verdict: str
     channels: dict[str, dict] = field(default_factory=dict)
@@ -139,6 +151,28 @@ def floor_character(ld: LogData, base, after, split: int) -> dict[str, dict]:
     return out
 
 
+def declared_correlated(ld: LogData) -> tuple[bool, str]:
+    """Does the sidecar declare estimator errors correlated over a time that a floor's
+    random-walk part can come from? ``(yes, why not)``.
+
+    The floor's walk is estimated at lags up to ``WALK_LAGS[-1]`` samples
+    (:func:`pinnvs.diagnose.data.rate_noise`). A Gauss-Markov error of correlation time
+    ``tau`` looks like a random walk at lags well below ``tau``; one correlated over less
+    than those lags decorrelates within them and looks white, so it cannot be what the walk
+    is: a declared ``correlation_time_s`` below ``WALK_LAGS[-1] dt`` is refused."""
+    est = ld.estimator
+    if not est or est.get("kind") != "ekf":
+        return False, ""
+    tau = float(est["correlation_time_s"])
+    dt_s = float(np.median(ld.sig.dt))
+    lag_s = float(WALK_LAGS[-1]) * dt_s
+    if tau < lag_s:
+        return False, (f"the sidecar's estimator errors, correlated over {tau:g} s, would look "
+                       f"white at the lags the floor is estimated on (up to {lag_s:.2g} s): "
+                       f"they cannot be its random walk")
+    return True, ""
+
+
 def _where_and_follows(ld: LogData, after, test_rows: np.ndarray, ch_key: str) -> tuple[str, str]:
     ch = _ERROR_KEY[ch_key]
     res = residuals(ld, after).get(ch)
@@ -191,19 +225,31 @@ def judge(ld: LogData, base, after, split: int, test_rows: np.ndarray,
                 reasons.append(f"{ch}: not judged: usable in {100 * usable:.0f} % of the "
                                f"held-out part (the marker out of view), too few for its floor")
                 continue
-        judged, note = fl, ""
+        judged, note, accounted = fl, "", False
         c = char.get(ch)
         if c is not None:
             moved = c["base_total"] / max(c["total"], 1e-300)
             walk = c["walk_share"] >= WALK_SHARE_MAX
-            if walk:
+            declared_ok, why_not = declared_correlated(ld)
+            if walk and declared_ok and moved <= FLOOR_MOVE_MAX:
+                accounted, est = True, ld.estimator
+                note = (f"its noise floor {fl:.3g} is {100 * c['walk_share']:.0f} % random walk, "
+                        f"which the sidecar's estimator ({est['kind']}, errors correlated over "
+                        f"{float(est['correlation_time_s']):g} s) accounts for: judged against "
+                        f"the whole floor")
+            elif walk:
                 judged = min(fl, c["white"], c["model_free_white"])
                 note = (f"its noise floor {fl:.3g} is {100 * c['walk_share']:.0f} % random walk"
                         + (f" (on the model without the effects {c['base_total']:.3g}: the "
                            f"floor moves with the model)" if moved > FLOOR_MOVE_MAX else "")
                         + f": that is dynamics or a wandering estimator error, which this log "
                           f"cannot tell apart, not white noise; judged against the white part "
-                          f"{judged:.3g}")
+                          f"{judged:.3g}"
+                        + (f" ({why_not})" if why_not else
+                           " (the sidecar's estimator key can declare correlated estimator "
+                           "errors)" if ld.estimator is None else
+                           " (the sidecar's estimator cannot account for a floor that moves "
+                           "with the model)"))
         ratio = e_after / judged if judged > 0 else np.inf
         ok = ratio <= EXPLAINED_RATIO
         # unexplained only because the floor's random walk is not taken as noise: within
@@ -215,12 +261,13 @@ def judge(ld: LogData, base, after, split: int, test_rows: np.ndarray,
         entry = {"error_before": float(error_before.get(ch, np.nan)), "error_after": float(e_after),
                  "floor": float(fl), "judged_floor": float(judged), "ratio": float(ratio),
                  "explained": bool(ok), "floor_only": floor_only,
+                 "declared_estimator": accounted,
                  "beyond_noise_fall": float(fall), "note": note,
                  "where": "", "follows": ""}
         if not ok:
             entry["where"], entry["follows"] = _where_and_follows(ld, after, test_rows, ch)
         channels[ch] = entry
-    flagged = [f for f in findings if f.status in ("out of bounds", "cancels")]
+    flagged = [f for f in findings if f.status in FLAGGED_STATUSES]
     unexplained = [c for c, v in channels.items() if not v["explained"]]
     cmd = ld.commands
     too_saturated = cmd is not None and cmd.excluded_share > MAX_EXCLUDED_SHARE
@@ -232,6 +279,9 @@ def judge(ld: LogData, base, after, split: int, test_rows: np.ndarray,
                        f"{v['ratio']:.1f}x its floor {v['judged_floor']:.3g} (explained: within "
                        f"{EXPLAINED_RATIO:g}x); " + "; ".join(x for x in (v["note"], v["where"],
                                                                           v["follows"]) if x))
+    for ch, v in channels.items():
+        if v["declared_estimator"] and v["explained"]:
+            reasons.append(f"{ch}: {v['note']}")
     for f in flagged:
         reasons.append(f"{f.name}: {f.message}")
     if too_saturated:
