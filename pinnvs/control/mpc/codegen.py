@@ -225,6 +225,23 @@ class StageDerivatives:
             return Fo, np.concatenate([A, B], axis=2)
         return self._call(eta, u)
 
+    def fill(self, eta: np.ndarray, u: np.ndarray, F: np.ndarray, J: np.ndarray,
+             ptrs: tuple | None = None) -> None:
+        """:meth:`__call__` into given C-contiguous buffers ``F (N, nx)``, ``J (N, nx, nx+nu)``
+        (``ptrs``: the addresses of ``eta, u, F, J`` when the caller has them; a kernel that
+        takes addresses then needs no look-up). ``last_s``: the seconds it took."""
+        import time
+
+        t0 = time.perf_counter()
+        fill = getattr(self._call, "fill", None)
+        if fill is not None and ptrs is not None:
+            fill(eta.shape[0], *ptrs)
+        else:
+            F[...], J[...] = self(eta, u)
+        self.last_s = time.perf_counter() - t0
+
+    last_s: float = 0.0
+
 
 #: :class:`StageDerivatives` backends
 BACKENDS = ("auto", "kernel", "compiled", "casadi", "model")
@@ -311,17 +328,27 @@ class _FlowNetKernel:
                                   model.in_eta.scale, model.in_u.offset, model.in_u.scale,
                                   model.out.offset, model.out.scale]).astype(float)
         self.lib, self.dgemm, self.T, self.nx, self.nu = lib, dgemm, float(T_s), nx, nu
+        m = self.mlp
+        self._p = (m.sizes.ctypes.data, m.W1J.ctypes.data, self.sc.ctypes.data)
+        self._wp: dict[int, int] = {}
+
+    def fill(self, N: int, eta_p: int, u_p: int, F_p: int, J_p: int) -> None:
+        """Write ``F (N, nx)`` and ``J (N, nx, nx+nu)`` at the given addresses from the
+        states and inputs at ``eta_p``, ``u_p`` (C-contiguous float64)."""
+        m = self.mlp
+        w = self._wp.get(N)
+        if w is None:
+            w = self._wp[N] = m.work(self.lib, N, N * (1 + self.nx + self.nu)
+                                     + N * self.nx * m.njp).ctypes.data
+        sizes, W1J, sc = self._p
+        self.lib.pinnvs_flownet_fj(m.L, sizes, m.Wp, m.bp, W1J, m.njp, N, self.nx, self.nu,
+                                   self.T, sc, eta_p, u_p, F_p, J_p, w, self.dgemm)
 
     def __call__(self, eta, u):
         N, nx, nu = eta.shape[0], self.nx, self.nu
-        m = self.mlp
         F = np.empty((N, nx))
         J = np.empty((N, nx, nx + nu))
-        work = m.work(self.lib, N, N * (1 + nx + nu) + N * nx * m.njp)
-        self.lib.pinnvs_flownet_fj(m.L, m.sizes.ctypes.data, m.Wp, m.bp, m.W1J.ctypes.data,
-                                   m.njp, N, nx, nu, self.T,
-                                   self.sc.ctypes.data, eta.ctypes.data, u.ctypes.data,
-                                   F.ctypes.data, J.ctypes.data, work.ctypes.data, self.dgemm)
+        self.fill(N, eta.ctypes.data, u.ctypes.data, F.ctypes.data, J.ctypes.data)
         return F, J
 
 

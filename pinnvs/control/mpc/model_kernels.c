@@ -16,57 +16,56 @@
  * Row-major arrays throughout; BLAS's dgemm (SciPy's OpenBLAS) is passed in as a pointer.
  */
 #include <math.h>
+#include <stdint.h>
 #include <string.h>
 
 typedef void (*dgemm_f)(const char *, const char *, const int *, const int *, const int *,
                         const double *, const double *, const int *, const double *,
                         const int *, const double *, double *, const int *);
 
-/* tanh without a libm call (vectorised by the compiler over a layer): tanh|x| = (1 - e) / (1 + e),
- * e = exp(-2|x|) = 2^-k p(r) by range reduction (|r| <= ln2 / 2) and a degree-13 Taylor
- * polynomial (relative error of e below 1e-16); below |x| = 1/8 the odd Taylor series of tanh
- * to x^17 instead (no cancellation in 1 - e). Absolute error about 1e-16 against libm's
- * tanh; NaN stays NaN. */
+/* tanh without a libm call, branch-free so that the compiler vectorises it over a layer:
+ * tanh|x| = (1 - e) / (1 + e) with e = exp(-2 min(|x|, 20)) = 2^k p(r) (range reduction,
+ * |r| <= ln2 / 2, a degree-13 Taylor polynomial, 2^k from its exponent bits); below
+ * |x| = 1/8 the odd Taylor series of tanh to x^17 (no cancellation in 1 - e). Both are
+ * computed and one is selected. Absolute error about 1e-16 against libm's tanh (tested);
+ * tanh(+-inf) = +-1; NaN stays NaN. */
 static inline double tanh_fast(double x)
 {
     const double ax = fabs(x);
-    double y;
-    if (ax < 0.125) {
-        const double x2 = x * x;
-        /* tanh x = x - x^3/3 + 2x^5/15 - 17x^7/315 + 62x^9/2835 - 1382x^11/155925
-         *        + 21844x^13/6081075 - 929569x^15/638512875 + 6404582x^17/10854718875 */
-        double p = 6404582.0 / 10854718875.0;
-        p = p * x2 - 929569.0 / 638512875.0;
-        p = p * x2 + 21844.0 / 6081075.0;
-        p = p * x2 - 1382.0 / 155925.0;
-        p = p * x2 + 62.0 / 2835.0;
-        p = p * x2 - 17.0 / 315.0;
-        p = p * x2 + 2.0 / 15.0;
-        p = p * x2 - 1.0 / 3.0;
-        y = ax + ax * x2 * p;
-    } else if (ax < 20.0) {
-        const double t = -2.0 * ax;                      /* in (-40, -0.25] */
-        const double kf = nearbyint(t * 1.4426950408889634);
-        const double r = (t - kf * 0.6931471803691238) - kf * 1.9082149292705877e-10;
-        double p = 1.0 / 6227020800.0;
-        p = p * r + 1.0 / 479001600.0;
-        p = p * r + 1.0 / 39916800.0;
-        p = p * r + 1.0 / 3628800.0;
-        p = p * r + 1.0 / 362880.0;
-        p = p * r + 1.0 / 40320.0;
-        p = p * r + 1.0 / 5040.0;
-        p = p * r + 1.0 / 720.0;
-        p = p * r + 1.0 / 120.0;
-        p = p * r + 1.0 / 24.0;
-        p = p * r + 1.0 / 6.0;
-        p = p * r + 0.5;
-        p = p * r + 1.0;
-        p = p * r + 1.0;
-        const double e = ldexp(p, (int)kf);
-        y = (1.0 - e) / (1.0 + e);
-    } else {
-        y = ax == ax ? 1.0 : ax;                         /* NaN stays NaN */
-    }
+    const double x2 = x * x;
+    double ps = 6404582.0 / 10854718875.0;
+    ps = ps * x2 - 929569.0 / 638512875.0;
+    ps = ps * x2 + 21844.0 / 6081075.0;
+    ps = ps * x2 - 1382.0 / 155925.0;
+    ps = ps * x2 + 62.0 / 2835.0;
+    ps = ps * x2 - 17.0 / 315.0;
+    ps = ps * x2 + 2.0 / 15.0;
+    ps = ps * x2 - 1.0 / 3.0;
+    const double ys = ax + ax * x2 * ps;
+    const double t = -2.0 * (ax < 20.0 ? ax : 20.0);          /* in [-40, 0]; NaN -> -40 */
+    const double shift = 6755399441055744.0;                  /* 1.5 2^52: round to nearest */
+    const double kf = (t * 1.4426950408889634 + shift) - shift;
+    const double r = (t - kf * 0.6931471803691238) - kf * 1.9082149292705877e-10;
+    double p = 1.0 / 6227020800.0;
+    p = p * r + 1.0 / 479001600.0;
+    p = p * r + 1.0 / 39916800.0;
+    p = p * r + 1.0 / 3628800.0;
+    p = p * r + 1.0 / 362880.0;
+    p = p * r + 1.0 / 40320.0;
+    p = p * r + 1.0 / 5040.0;
+    p = p * r + 1.0 / 720.0;
+    p = p * r + 1.0 / 120.0;
+    p = p * r + 1.0 / 24.0;
+    p = p * r + 1.0 / 6.0;
+    p = p * r + 0.5;
+    p = p * r + 1.0;
+    p = p * r + 1.0;
+    const uint64_t bits = (uint64_t)((int64_t)kf + 1023) << 52;   /* 2^k, k in [-58, 0] */
+    double scale;
+    memcpy(&scale, &bits, sizeof scale);
+    const double e = p * scale;
+    double y = ax < 0.125 ? ys : (1.0 - e) / (1.0 + e);
+    y = ax == ax ? y : ax;                                    /* NaN stays NaN */
     return copysign(y, x);
 }
 

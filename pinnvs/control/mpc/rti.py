@@ -43,6 +43,7 @@ import numpy as np
 from scipy.linalg import lapack
 
 from .codegen import StageDerivatives
+from .ipopt import solve_arguments
 from .problem import MPCProblem, Plan
 
 __all__ = ["RTISolver", "condense", "forward_sensitivities", "box_qp", "block_map", "blas_pointers"]
@@ -169,7 +170,12 @@ class _QPKernel:
             "out": np.zeros(8), "P": np.zeros((N + 1, nx, nV)), "c": np.zeros((N + 1, nx)),
             "Wx": np.zeros((N, nx)), "qx": np.zeros((N, nx)), "H": np.zeros((nV, nV)),
             "h": np.zeros(nV), "work": np.zeros(lib.pinnvs_rti_work_size(N, nx, nu, nblk)),
-            "iwork": np.zeros(2 * nV, dtype=np.intc)}
+            "iwork": np.zeros(2 * nV, dtype=np.intc),
+            # the step's own inputs and outputs, at fixed addresses (no pointer look-up per
+            # step): the plan in, the model's F and J, the new plan out
+            "Xbar": np.zeros((N + 1, nx)), "Ubar": np.zeros((N, nu)), "eta_d": np.zeros(nx),
+            "F": np.zeros((N, nx)), "J": np.zeros((N, nx, nx + nu)), "X": np.zeros((N + 1, nx)),
+            "U": np.zeros((N, nu))}
         if blk is not None:
             self._keep["blk"] = np.ascontiguousarray(blk, dtype=np.intc)
         a = self.args = _RTIArgs(N=N, nx=nx, nu=nu, nb=len(p.x_idx), nblk=nblk,
@@ -182,21 +188,38 @@ class _QPKernel:
         self._fn = lib.pinnvs_rti_qp
         self._ref = ctypes.byref(a)
         self.nx, self.nu = nx, nu
+        kp = self._keep
+        self.Xbar, self.Ubar, self.eta_d, self.F, self.J, self.X, self.U = (
+            kp[k] for k in ("Xbar", "Ubar", "eta_d", "F", "J", "X", "U"))
+        self.ptrs = {k: kp[k].ctypes.data for k in ("Xbar", "Ubar", "F", "J")}
+
+    def step(self, derivs, X_bar, U_bar, eta_d):
+        """One Gauss-Newton step with the model's F and J from ``derivs``
+        (:meth:`~.codegen.StageDerivatives.fill`) written straight into this kernel's buffers:
+        ``(X, U, J, slack_max, factorisations)`` as :meth:`__call__`."""
+        np.copyto(self.Xbar, X_bar)
+        np.copyto(self.Ubar, U_bar)
+        np.copyto(self.eta_d, eta_d)
+        q = self.ptrs
+        derivs.fill(self.Xbar[:self.N], self.Ubar, self.F, self.J,
+                    (q["Xbar"], q["Ubar"], q["F"], q["J"]))
+        nfac = self._fn(self._ref)
+        o = self.out
+        return self.X.copy(), self.U.copy(), float(o[0]), float(o[1]), nfac
 
     def __call__(self, F, J, X_bar, U_bar, eta_d):
         """``(X, U, J, slack_max, factorisations)`` of one Gauss-Newton step (C-contiguous
         float64 inputs: ``F (N, nx)``, ``J (N, nx, nx+nu)``, ``X_bar (N+1, nx)``,
         ``U_bar (N, nu)``, ``eta_d (nx,)``); ``factorisations`` -1 if the condensed Hessian
         was not positive definite."""
-        a = self.args
-        X = np.empty_like(X_bar)
-        U = np.empty_like(U_bar)
-        a.J, a.F, a.Xbar, a.Ubar = J.ctypes.data, F.ctypes.data, X_bar.ctypes.data, \
-            U_bar.ctypes.data
-        a.eta_d, a.X, a.U = eta_d.ctypes.data, X.ctypes.data, U.ctypes.data
+        np.copyto(self.F, F)
+        np.copyto(self.J, J)
+        np.copyto(self.Xbar, X_bar)
+        np.copyto(self.Ubar, U_bar)
+        np.copyto(self.eta_d, eta_d)
         nfac = self._fn(self._ref)
         o = self.out
-        return X, U, float(o[0]), float(o[1]), nfac
+        return self.X.copy(), self.U.copy(), float(o[0]), float(o[1]), nfac
 
 
 def condense(A: np.ndarray, B: np.ndarray, d: np.ndarray, Wx: np.ndarray, qx: np.ndarray,
@@ -374,6 +397,8 @@ class RTISolver:
     def _blocked_warm(self, U_bar: np.ndarray) -> np.ndarray:
         """With move blocking, each stage's warm input is its block's first stage's (so the
         linearisation point is a blocked plan and the step keeps it blocked)."""
+        if self.blocks is None:
+            return U_bar
         blk = block_map(U_bar.shape[0], self.blocks)
         if blk is None:
             return U_bar
@@ -390,18 +415,17 @@ class RTISolver:
         U_bar = self._blocked_warm(np.ascontiguousarray(U_bar, dtype=float))
         eta_d = np.ascontiguousarray(eta_d, dtype=float)
         N = U_bar.shape[0]
-        t0 = time.perf_counter()
-        Fx, J = self.derivs(X_bar[:N], U_bar)
-        t_derivs = time.perf_counter() - t0
         if self._c is not None:
             k = self._kernel(N)
-            X, U, cost, slack, nfac = k(Fx, J, X_bar, U_bar, eta_d)
+            X, U, cost, slack, nfac = k.step(self.derivs, X_bar, U_bar, eta_d)
+            t_derivs = self.derivs.last_s
             if nfac < 0:
                 raise np.linalg.LinAlgError("the condensed Hessian is not positive definite")
             # where the time went [s]: the model's F and J, then the C kernel's phases
             # (sensitivities, condensing, box QP, update + cost)
             return X, U, {"qp_factorisations": nfac, "J": cost, "slack_max": slack,
                           "derivs_s": t_derivs, "c_phases_s": tuple(k.out[3:7])}
+        Fx, J = self.derivs(X_bar[:N], U_bar)
         if block_map(N, self.blocks) is not None:
             return self._iterate_blocked_numpy(X_bar, U_bar, eta_d, Fx, J)
         return self._iterate_numpy(X_bar, U_bar, eta_d, Fx, J)
@@ -490,7 +514,6 @@ class RTISolver:
               iters: int = 1) -> Plan:
         """``iters`` Gauss-Newton steps from ``warm`` (default: hover rolled out) with
         ``X[0] = eta0``. Does not touch the stored plan of :meth:`step`."""
-        from .ipopt import solve_arguments
         p = self.problem
         N, eta0, eta_d, warm = solve_arguments(p, eta0, eta_d, N, warm)
         t0 = time.perf_counter()
@@ -520,7 +543,17 @@ class RTISolver:
         """One RTI from the shifted stored plan (hover at the first call); stores the result
         when it succeeded (a failed one leaves the stored plan as it was)."""
         N = self.problem.N if N is None else int(N)
-        warm = None if self.plan is None else self.plan.shifted(N)
+        prev = self.plan
+        if prev is None:
+            warm = None
+        elif prev.N == N:     # Plan.shifted for the same horizon, in two slice copies
+            X = np.empty_like(prev.X)
+            U = np.empty_like(prev.U)
+            X[:-1], X[-1] = prev.X[1:], prev.X[-1]
+            U[:-1], U[-1] = prev.U[1:], prev.U[-1]
+            warm = Plan(X, U, math.nan, 0.0, True, {"shifted": True})
+        else:
+            warm = prev.shifted(N)
         plan = self.solve(eta0, eta_d, N, warm)
         if plan.success:
             self.plan = plan
