@@ -301,7 +301,8 @@ the effect acts on) that adding it to the other effects found removes, over that
 any effect. Parameters ± one standard deviation (block bootstrap).
 <i>significant</i>: above the noise floor, validated across the flight and on the held-out
 part; <i>cannot tell</i>: the flight does not excite it (the note names a flight that
-would).</p>
+would); <i>out of bounds</i>, <i>cancels</i>, <i>worsens</i> (raises another channel's
+held-out error): not a finding, but evidence of something the catalog lacks.</p>
 {_effects_table(d)}
 <h2>Held-out RMS one-step error, before and after</h2>
 <p class="note">Before: {_esc(d.model_before.name)}; after: {_esc(d.model_after.name)}.
