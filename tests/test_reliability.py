@@ -1,6 +1,7 @@
 """Closed-loop reliability of the NMPC (pinnvs.control.mpc.reliability): seeded starts over the
 envelope flown in the simulator, every command audited, injected solver failures and a NaN
 model taken by the fallbacks."""
+import json
 import math
 
 import numpy as np
@@ -119,3 +120,25 @@ def test_injected_failures_and_a_nan_model_are_caught(ics):
     assert cn["nonfinite"] == cn["thrust_outside"] == 0 and cn["status_not_ok"] == 0
     with pytest.raises(ValueError, match="fault"):
         R.make_controller("gremlins")
+
+
+def test_the_count_is_kept_in_chunks_and_resumes(tmp_path, monkeypatch):
+    """Chunks are written as they are flown; a second call flies nothing; a shard flies only
+    its chunks and reports nothing until all are there."""
+    monkeypatch.setattr(R, "CHUNK", 1)
+    flown = []
+    real = R.reliability_flights
+
+    def counting(ics, **kw):
+        flown.append(len(ics))
+        return real(ics, **kw)
+
+    monkeypatch.setattr(R, "reliability_flights", counting)
+    assert R.cached_flights(2, seed=7, duration_s=0.3, cache_dir=tmp_path, shard=1,
+                            shards=2) is None
+    assert flown == [1] and len(list(tmp_path.glob("*.json"))) == 1
+    res = R.cached_flights(2, seed=7, duration_s=0.3, cache_dir=tmp_path)
+    assert flown == [1, 1] and res["summary"]["flights"] == 2
+    again = R.cached_flights(2, seed=7, duration_s=0.3, cache_dir=tmp_path, compute=False)
+    assert flown == [1, 1] and json.dumps(again["rows"]) == json.dumps(res["rows"])
+    assert R.cached_flights(3, seed=7, duration_s=0.3, cache_dir=tmp_path, compute=False) is None

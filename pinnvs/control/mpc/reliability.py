@@ -24,12 +24,12 @@ projected camera), from seeded random initial conditions of the *vehicle*:
   NaN (:class:`NaNModel`): the fallbacks must take every one of them, and nothing non-finite
   may reach the motors.
 
-``python -m pinnvs.control.mpc.reliability --n 1000`` runs the full count and writes a JSON
-result (atomically) that the NMPC chapter reads at full size (:func:`cached_flights`).
+``python -m pinnvs.control.mpc.reliability --n 1000`` runs the full count in chunks of 50
+starts, each written atomically to ``build/reliability/`` (an interrupted count resumes), and
+the NMPC chapter reads them at full size (:func:`cached_flights`).
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from dataclasses import asdict, dataclass
@@ -41,7 +41,7 @@ from ...params import TABLE_I
 from ..base import Command, Controller, Observation
 
 __all__ = ["InitialCondition", "random_initial_conditions", "CommandAudit", "FaultySolver",
-           "NaNModel", "fly_initial_condition", "reliability_flights", "summarize", "COUNTS",
+           "NaNModel", "fly_initial_condition", "reliability_flights", "summarize", "COUNTS", "CHUNK",
            "CONVERGED_PX", "CONVERGED_H_M", "CONVERGED_V_MPS", "cached_flights", "main"]
 
 #: converged: marker centroid within this of the image centre [px] ...
@@ -391,13 +391,10 @@ def summarize(rows: list[dict]) -> dict:
     return c
 
 
-# --- the full count, cached ----------------------------------------------------------------------
-def _key(n: int, seed: int, duration_s: float, fault) -> str:
-    from ...experiments.spec import code_hash
-
-    cfg = json.dumps({"n": n, "seed": seed, "duration_s": duration_s, "fault": fault,
-                      "code": code_hash()}, sort_keys=True)
-    return hashlib.sha256(cfg.encode()).hexdigest()[:16]
+# --- the full count, in chunks, cached ----------------------------------------------------------
+#: starts per chunk file (a chunk is flown, then written atomically: an interrupted count
+#: resumes where it stopped)
+CHUNK = 50
 
 
 def default_cache_dir() -> Path:
@@ -405,33 +402,61 @@ def default_cache_dir() -> Path:
     return Path(__file__).resolve().parents[3] / "build" / "reliability"
 
 
+def _chunk_path(cache_dir: Path, fault, n: int, seed: int, duration_s: float, j: int) -> Path:
+    return cache_dir / (f"closed-loop-{fault or 'none'}-n{n}-s{seed}-d{duration_s:g}"
+                        f"-{j * CHUNK:05d}.json")
+
+
 def cached_flights(n: int, seed: int = 0, duration_s: float = 8.0, fault=None,
-                   cache_dir=None, compute: bool = True, progress: bool = False) -> dict | None:
-    """``{"config", "summary", "rows"}`` for ``n`` starts of ``seed``: read from
-    ``cache_dir`` when a result for this configuration *and this code* (a hash of the package)
-    is there, else flown (when ``compute``) and written atomically; ``None`` if neither."""
+                   cache_dir=None, compute: bool = True, shard: int = 0, shards: int = 1,
+                   any_code: bool = False, progress: bool = False) -> dict | None:
+    """``{"config", "summary", "rows", "code"}`` for ``n`` starts of ``seed``, flown in chunks
+    of :data:`CHUNK` starts, each kept as a JSON file in ``cache_dir`` (written atomically).
+
+    A chunk on disk is used when it was made by this code (a hash of the package,
+    :func:`pinnvs.experiments.spec.code_hash`; ``any_code=True`` accepts any, for merging a
+    count flown while the tree changed) and else flown (when ``compute``). ``shard``/``shards``:
+    this process flies only the chunks ``j`` with ``j % shards == shard`` (run several at
+    once), and the result is ``None`` until every chunk is there.
+    """
     from ...atomic import write_text_atomic
+    from ...experiments.spec import code_hash
 
     cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    path = cache_dir / f"closed-loop-{fault or 'none'}-{n}-{seed}-{_key(n, seed, duration_s, fault)}.json"
-    if path.exists():
-        return json.loads(path.read_text())
-    if not compute:
+    code = code_hash()
+    n_chunks = -(-n // CHUNK)
+    ics = None
+    chunks: dict[int, dict] = {}
+    for j in range(n_chunks):
+        path = _chunk_path(cache_dir, fault, n, seed, duration_s, j)
+        if path.exists():
+            c = json.loads(path.read_text())
+            if any_code or c["code"] == code:
+                chunks[j] = c
+                continue
+        if not compute or j % shards != shard:
+            continue
+        if ics is None:
+            ics = random_initial_conditions(n, seed=seed)
+        part = ics[j * CHUNK:(j + 1) * CHUNK]
+        rows = reliability_flights(part, fault=fault, duration_s=duration_s,
+                                   seed=seed + j * CHUNK, progress=progress)
+        c = {"code": code, "rows": rows, "initial_conditions": [asdict(ic) for ic in part]}
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(path, json.dumps(c, default=float))
+        chunks[j] = c
+    if len(chunks) < n_chunks:
         return None
-    ics = random_initial_conditions(n, seed=seed)
-    rows = reliability_flights(ics, fault=fault, duration_s=duration_s, seed=seed,
-                               progress=progress)
-    res = {"config": {"n": n, "seed": seed, "duration_s": duration_s, "fault": fault},
-           "summary": summarize(rows), "rows": rows,
-           "initial_conditions": [asdict(ic) for ic in ics]}
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(path, json.dumps(res, default=float))
-    return res
+    rows = [r for j in range(n_chunks) for r in chunks[j]["rows"]]
+    return {"config": {"n": n, "seed": seed, "duration_s": duration_s, "fault": fault},
+            "summary": summarize(rows), "rows": rows,
+            "code": sorted({chunks[j]["code"][:12] for j in chunks})}
 
 
 def main(argv=None) -> int:
     """``python -m pinnvs.control.mpc.reliability [--n 1000] [--seed 0] [--duration 8]
-    [--fault none|solver|nan_model] [--cache DIR]``: fly, count, print the summary."""
+    [--fault none|solver|nan_model] [--cache DIR] [--shard k --shards K] [--any-code]``:
+    fly the missing chunks, then print the summary (once every chunk is there)."""
     import argparse
 
     ap = argparse.ArgumentParser(description=main.__doc__)
@@ -440,10 +465,19 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=8.0)
     ap.add_argument("--fault", default="none", choices=("none", "solver", "nan_model"))
     ap.add_argument("--cache", default=None)
+    ap.add_argument("--shard", type=int, default=0)
+    ap.add_argument("--shards", type=int, default=1)
+    ap.add_argument("--any-code", action="store_true")
     a = ap.parse_args(argv)
+    if not 0 <= a.shard < a.shards:
+        raise SystemExit(f"--shard must be in [0, --shards), got {a.shard} of {a.shards}")
     res = cached_flights(a.n, a.seed, a.duration, None if a.fault == "none" else a.fault,
-                         a.cache, progress=True)
-    print(json.dumps(res["summary"], indent=1))
+                         a.cache, shard=a.shard, shards=a.shards, any_code=a.any_code,
+                         progress=True)
+    if res is None:
+        print("some chunks are still missing (other shards?)")
+        return 0
+    print(json.dumps({**res["summary"], "code": res["code"]}, indent=1))
     return 0
 
 

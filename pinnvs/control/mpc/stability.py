@@ -48,7 +48,8 @@ from .problem import MPCProblem, Plan, desired_state
 __all__ = ["CASES", "stability_problem", "static_target", "initial_state", "stage_terms",
            "weighted_cost", "candidate_cost", "monotone_decrease", "ClosedLoop", "closed_loop",
            "case_table", "alpha_by_horizon", "kappa_bounds", "RegionSample", "sample_region",
-           "circle_agv_disturbance", "min_weight_decrease", "fixed_horizon_loops", "CONVERGED_Q", "W_FLOOR"]
+           "circle_agv_disturbance", "min_weight_decrease", "fixed_horizon_loops", "CONVERGED_Q", "W_FLOOR",
+           "ConvergedSQP"]
 
 #: the three cases of the proof, by the horizon change from step k to k+1
 CASES = ("decreasing", "unchanged", "increasing")
@@ -244,6 +245,55 @@ class ClosedLoop:
         ``|x_K - eta_d|_Q^2`` below :data:`CONVERGED_Q` (about 3 % of the Bryson excursions:
         0.8 px, 1.6 cm)."""
         return bool(self.error_norm()[-1] < CONVERGED_Q and self.success.all())
+
+
+class ConvergedSQP:
+    """The real-time iteration's Gauss-Newton SQP step (:class:`~.rti.RTISolver`) repeated to
+    convergence: a converged solver with the interface of :class:`~.ipopt.IpoptSolver`
+    (``solve(eta0, eta_d, N, warm) -> Plan``), for the checks where IPOPT's exact Hessian is
+    too slow (the 20 ms step's five times as many solves, learned models).
+
+    Each iteration linearises at the current plan; after it the inputs are rolled out through
+    the model (the plan returned is a true rollout, so ``J`` is Eq. 20 of a feasible plan).
+    Stops when ``J`` changes by less than ``tol`` (relative) and the inputs by less than
+    ``u_tol`` times the box's width, or after ``max_iters`` (then ``success`` False).
+    """
+
+    def __init__(self, problem: MPCProblem, tol: float = 1e-11, u_tol: float = 1e-7,
+                 max_iters: int = 60, derivatives: str = "auto"):
+        from .rti import RTISolver
+
+        self.problem = problem
+        self.rti = RTISolver(problem, derivatives)
+        self.tol, self.u_tol, self.max_iters = float(tol), float(u_tol), int(max_iters)
+        self._du_scale = problem.u_hi - problem.u_lo
+
+    def solve(self, eta0, eta_d, N: int | None = None, warm: Plan | None = None) -> Plan:
+        from .ipopt import solve_arguments
+
+        p = self.problem
+        N, eta0, eta_d, warm = solve_arguments(p, eta0, eta_d, N, warm)
+        U = warm.U.copy()
+        X = p.rollout(eta0, U)
+        J = p.cost(X, U, eta_d)
+        ok, it = False, 0
+        try:
+            for it in range(1, self.max_iters + 1):
+                _, U_new, _ = self.rti.iterate(X, U, eta_d)
+                X_new = p.rollout(eta0, U_new)
+                J_new = p.cost(X_new, U_new, eta_d)
+                if not math.isfinite(J_new):
+                    break
+                dJ = abs(J - J_new)
+                du = float(np.max(np.abs(U_new - U) / self._du_scale))
+                X, U, J = X_new, U_new, J_new
+                if dJ <= self.tol * max(1.0, abs(J)) and du <= self.u_tol:
+                    ok = True
+                    break
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+            ok = False
+        return Plan(X, U, J if ok else math.nan, p.slack(X) if ok else math.nan, ok,
+                    {"iters": it, "solver": "sqp"})
 
 
 def problem_error(Q, eta, eta_d):
