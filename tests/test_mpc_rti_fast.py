@@ -288,3 +288,24 @@ def test_rti_with_the_pinn_kernel_equals_the_numpy_path(learned):
         assert pa.success and pb.success
         assert np.allclose(pa.U, pb.U, atol=1e-8) and pa.J == pytest.approx(pb.J, rel=1e-9)
         eta = pa.X[1]
+
+
+@needs_c
+def test_warm_active_set_gives_the_same_plans_in_fewer_factorisations():
+    """Along a saturated receding horizon (far off, fast), the box QP started from the warm
+    plan's saturated inputs ends at the same minimiser as the cold start (the QP is strictly
+    convex), with no more Cholesky factors in all."""
+    p = MPCProblem(MODEL, N=12)
+    eta = _state(offset=(1.7, 1.1), v=(-1.2, 1.2))
+    eta_d = desired_state(eta, p.layout, 3.6)
+    warm, cold = RTISolver(p, warm_qp=True), RTISolver(p, warm_qp=False)
+    nw = nc = saturated = 0
+    for _ in range(8):
+        a, b = warm.step(eta, eta_d), cold.step(eta, eta_d)
+        assert a.success and b.success
+        assert np.allclose(a.U, b.U, atol=1e-8) and a.J == pytest.approx(b.J, rel=1e-10)
+        nw += a.info["qp_factorisations"]
+        nc += b.info["qp_factorisations"]
+        saturated += int(np.any(np.isclose(a.U, p.u_lo) | np.isclose(a.U, p.u_hi)))
+        eta = a.X[1]
+    assert saturated >= 4 and nw <= nc

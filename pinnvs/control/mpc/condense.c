@@ -158,6 +158,9 @@ typedef struct {
     double *H, *h;         /* (nV, nV), (nV) */
     double *work;          /* pinnvs_rti_work_size doubles */
     int *iwork;            /* 2 nV ints */
+    int warm_qp;           /* guess the box QP's active set from the warm plan's inputs */
+    signed char *guess;    /* (nV): that guess (work) */
+    signed char *act;      /* (nV): the box QP's active set (output) */
     dgemm_f dgemm;
     dpotrf_f dpotrf;
     dpotrs_f dpotrs;
@@ -194,24 +197,60 @@ static double quad(dgemv_f gemv, const double *H, const double *x, const double 
 }
 
 /* argmin 1/2 x'Hx + h'x, lb <= x <= ub: rti.box_qp's projected Newton, step for step.
+ * guess (n: -1 at the lower bound, +1 at the upper, 0 free; NULL or all 0: none), e.g. the
+ * previous step's active set shifted: the first Newton system is then the free block of the
+ * guess (x on the guessed bounds) instead of the whole H; the iterations that follow are the
+ * same and end at the same minimiser (the QP is strictly convex), in fewer factorisations
+ * when the guess is right. act (n, or NULL): the active set of the result, for the next guess.
  * Returns the number of Cholesky factorisations, or -1 if a factor failed. */
 static int box_qp_c(const rti_args *a, int n, const double *H, const double *h,
-                    const double *lb, const double *ub, double *x, double *work, int *iwork)
+                    const double *lb, const double *ub, double *x, double *work, int *iwork,
+                    const signed char *guess, signed char *act_out)
 {
     double *L = work;                 /* n n */
     double *g = L + (long)n * n;      /* n */
     double *dx = g + n, *xn = dx + n, *Hx = xn + n, *rhs = Hx + n;
     int *fr = iwork;
     int info = 0, one = 1;
-    memcpy(L, H, sizeof(double) * n * n);
-    a->dpotrf("L", &n, L, &n, &info);
-    if (info != 0) return -1;
-    for (int i = 0; i < n; ++i) x[i] = -h[i];
-    a->dpotrs("L", &n, &one, L, &n, x, &n, &info);
-    int inside = 1;
-    for (int i = 0; i < n; ++i)
-        if (!(x[i] >= lb[i] && x[i] <= ub[i])) { inside = 0; break; }
-    if (inside) return 1;
+    int warm = 0;
+    if (guess != NULL)
+        for (int i = 0; i < n; ++i)
+            if (guess[i] != 0) { warm = 1; break; }
+    if (!warm) {
+        memcpy(L, H, sizeof(double) * n * n);
+        a->dpotrf("L", &n, L, &n, &info);
+        if (info != 0) return -1;
+        for (int i = 0; i < n; ++i) x[i] = -h[i];
+        a->dpotrs("L", &n, &one, L, &n, x, &n, &info);
+        int inside = 1;
+        for (int i = 0; i < n; ++i)
+            if (!(x[i] >= lb[i] && x[i] <= ub[i])) { inside = 0; break; }
+        if (inside) {
+            if (act_out != NULL) memset(act_out, 0, (size_t)n);
+            return 1;
+        }
+    } else {
+        /* x on the guessed bounds, the free block solved: H_ff x_f = -(h_f + H_fa x_a) */
+        int nf = 0;
+        for (int i = 0; i < n; ++i) {
+            if (guess[i] < 0) x[i] = lb[i];
+            else if (guess[i] > 0) x[i] = ub[i];
+            else { x[i] = 0.0; fr[nf++] = i; }
+        }
+        for (int p = 0; p < nf; ++p) {
+            const double *hr = H + (long)fr[p] * n;
+            double s = h[fr[p]];
+            for (int j = 0; j < n; ++j) s += hr[j] * x[j];    /* x_f = 0 here */
+            rhs[p] = -s;
+            for (int q = 0; q < nf; ++q) L[(long)p * nf + q] = hr[fr[q]];
+        }
+        if (nf > 0) {
+            a->dpotrf("L", &nf, L, &nf, &info);
+            if (info != 0) return -1;
+            a->dpotrs("L", &nf, &one, L, &nf, rhs, &nf, &info);
+            for (int p = 0; p < nf; ++p) x[fr[p]] = rhs[p];
+        }
+    }
     double scale = 1.0;
     for (int i = 0; i < n; ++i) {
         x[i] = fmin(fmax(x[i], lb[i]), ub[i]);
@@ -255,6 +294,9 @@ static int box_qp_c(const rti_args *a, int n, const double *H, const double *h,
         if (memcmp(xn, x, sizeof(double) * n) == 0) break;
         memcpy(x, xn, sizeof(double) * n);
     }
+    if (act_out != NULL)
+        for (int i = 0; i < n; ++i)
+            act_out[i] = (signed char)(x[i] <= lb[i] ? -1 : (x[i] >= ub[i] ? 1 : 0));
     return nfac;
 }
 
@@ -408,7 +450,21 @@ int pinnvs_rti_qp(const rti_args *a)
             ub[col + p] = fmin(ub[col + p], a->u_hi[p] - a->Ubar[i * nu + p]);
         }
     }
-    const int nfac = box_qp_c(a, nV, H, h, lb, ub, dU, qpw, a->iwork);
+    /* the warm plan's inputs that sit on a bound (to round-off) guess the QP's active set:
+     * a saturated input of the shifted plan is likely to stay saturated */
+    if (a->warm_qp) {
+        for (int i = 0; i < N; ++i) {
+            const int col = blocked ? a->blk[i] * nu : i * nu;
+            if (blocked && i > 0 && a->blk[i] == a->blk[i - 1]) continue;
+            for (int p = 0; p < nu; ++p) {
+                const double v = a->Ubar[i * nu + p], lo = a->u_lo[p], hi = a->u_hi[p];
+                const double eps = 1e-12 * (1.0 + fabs(hi - lo));
+                a->guess[col + p] = (signed char)(v <= lo + eps ? -1 : (v >= hi - eps ? 1 : 0));
+            }
+        }
+    }
+    const int nfac = box_qp_c(a, nV, H, h, lb, ub, dU, qpw, a->iwork,
+                              a->warm_qp ? a->guess : NULL, a->act);
     if (nfac < 0) return -1;
     t3 = now_s();
     /* 5. the new iterate: U = clip(Ubar + E dU), X = Xbar + c + P dU */

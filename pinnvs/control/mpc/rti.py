@@ -22,6 +22,22 @@ previous plan:
 4. **update** ``U = U_bar + dU``, ``X = X_bar + dX`` (the linearised prediction, as the RTI
    does), and keep the plan, shifted, for the next step.
 
+**One C call.** With a C compiler and SciPy's BLAS (the default, ``qp="auto"``), steps 2-4,
+the cost weights, the soft box and the judging of the new plan (Eq. 20 and the largest slack)
+run in one call of ``pinnvs_rti_qp`` (``condense.c``): every buffer is allocated once per
+horizon (:class:`_QPKernel`), the model's ``F`` and ``J`` are written straight into them
+(:meth:`~.codegen.StageDerivatives.fill`), and the products and Cholesky factors go through
+BLAS/LAPACK (SciPy's OpenBLAS, called through the function pointers SciPy exports:
+:func:`blas_pointers`). The NumPy path (``qp="numpy"``) is the same arithmetic, kept as the
+reference the C path is tested against.
+
+**Move blocking** (``blocks=``, off by default): the inputs are held over blocks of stages
+(:func:`block_map`), ``u_i = u_bar_i + dv_{b(i)}``, so the QP has ``n_blocks * nu`` variables;
+the sensitivities are condensed onto the blocks (``P (N+1, nx, n_blocks nu)``,
+``H = sum_i P_i' W_i P_i + sum_i E_i' W_u,i E_i``) and the warm plan's inputs are first made
+blocked (each stage takes its block's first stage's input). A different (coarser) problem than
+the default: its cost is above the unblocked plan's (the benchmark prints by how much).
+
 Usage::
 
     rti = RTISolver(problem)                   # compiles the model's derivatives once (cached)
@@ -125,7 +141,10 @@ class _RTIArgs(ctypes.Structure):
                 + [(k, ctypes.c_void_p) for k in (
                     "J", "F", "Xbar", "Ubar", "eta_d", "u_ref", "wx", "wu", "Q", "R", "x_idx",
                     "x_lo", "x_hi", "rho_x", "u_lo", "u_hi", "blk", "X", "U", "out", "P", "c",
-                    "Wx", "qx", "H", "h", "work", "iwork", "dgemm", "dpotrf", "dpotrs", "dgemv")])
+                    "Wx", "qx", "H", "h", "work", "iwork")]
+                + [("warm_qp", ctypes.c_int)]
+                + [(k, ctypes.c_void_p) for k in ("guess", "act", "dgemm", "dpotrf", "dpotrs",
+                                                  "dgemv")])
 
 
 def block_map(N: int, blocks) -> np.ndarray | None:
@@ -156,7 +175,7 @@ class _QPKernel:
     blocking ``blk``), with every buffer allocated once."""
 
     def __init__(self, lib, blas: dict, p: MPCProblem, N: int, blk, reg: float,
-                 tol: float = 1e-9, max_iter: int = 50):
+                 tol: float = 1e-9, max_iter: int = 50, warm_qp: bool = True):
         nx, nu = p.nx, p.nu
         nblk = N if blk is None else int(blk[-1]) + 1
         nV = nblk * nu
@@ -171,6 +190,8 @@ class _QPKernel:
             "Wx": np.zeros((N, nx)), "qx": np.zeros((N, nx)), "H": np.zeros((nV, nV)),
             "h": np.zeros(nV), "work": np.zeros(lib.pinnvs_rti_work_size(N, nx, nu, nblk)),
             "iwork": np.zeros(2 * nV, dtype=np.intc),
+            # the box QP's active set (-1 lower, +1 upper, 0 free) and the next call's guess
+            "act": np.zeros(nV, dtype=np.int8), "guess": np.zeros(nV, dtype=np.int8),
             # the step's own inputs and outputs, at fixed addresses (no pointer look-up per
             # step): the plan in, the model's F and J, the new plan out
             "Xbar": np.zeros((N + 1, nx)), "Ubar": np.zeros((N, nu)), "eta_d": np.zeros(nx),
@@ -179,7 +200,8 @@ class _QPKernel:
         if blk is not None:
             self._keep["blk"] = np.ascontiguousarray(blk, dtype=np.intc)
         a = self.args = _RTIArgs(N=N, nx=nx, nu=nu, nb=len(p.x_idx), nblk=nblk,
-                                 max_iter=int(max_iter), reg=float(reg), tol=float(tol))
+                                 max_iter=int(max_iter), reg=float(reg), tol=float(tol),
+                                 warm_qp=int(bool(warm_qp)))
         for k, v in self._keep.items():
             setattr(a, k, v.ctypes.data)
         a.dgemm, a.dpotrf, a.dpotrs, a.dgemv = (blas["dgemm"], blas["dpotrf"], blas["dpotrs"],
@@ -357,16 +379,22 @@ class RTISolver:
         blocks: move blocking: None (every stage its own input, the default), a number of
             blocks or the block lengths (:func:`block_map`); the inputs of a block are one
             value, so the QP has ``blocks * nu`` variables instead of ``N * nu``.
+        warm_qp: the C box QP starts from the active set the warm plan suggests (its inputs
+            on a bound) instead of the unconstrained minimiser: the same minimiser (the QP is
+            strictly convex; to round-off and the QP's tolerance), fewer Cholesky factors on
+            a saturated flight. False: :func:`box_qp`'s start exactly.
     """
 
     def __init__(self, problem: MPCProblem, derivatives: str = "auto",
-                 regularisation: float = 1e-10, qp: str = "auto", blocks=None):
+                 regularisation: float = 1e-10, qp: str = "auto", blocks=None,
+                 warm_qp: bool = True):
         if qp not in ("auto", "c", "numpy"):
             raise ValueError(f"qp must be 'auto', 'c' or 'numpy', got {qp!r}")
         self.problem = problem
         self.derivs = StageDerivatives(problem.model, problem.T_s, derivatives)
         self.regularisation = float(regularisation)
         self.blocks = blocks
+        self.warm_qp = bool(warm_qp)
         block_map(problem.N, blocks)            # a bad blocking is an error now, not later
         lib, blas = (_c_lib(), blas_pointers()) if qp != "numpy" else (None, None)
         if qp == "c" and (lib is None or blas is None):
@@ -391,7 +419,8 @@ class RTISolver:
         k = self._kernels.get(N)
         if k is None:
             k = self._kernels[N] = _QPKernel(*self._c, self.problem, N,
-                                             block_map(N, self.blocks), self.regularisation)
+                                             block_map(N, self.blocks), self.regularisation,
+                                             warm_qp=self.warm_qp)
         return k
 
     def _blocked_warm(self, U_bar: np.ndarray) -> np.ndarray:
