@@ -3,7 +3,8 @@
 * :func:`prepare` (:mod:`.data`): a log -> interval signals, measured accelerations, noise floors;
 * :mod:`.compare`: one- and multi-step errors, per phase and per regime;
 * :func:`diagnose` (:mod:`.explain`): explain the residual with the effects catalog, add the
-  significant effects, errors before and after on the held-out last 30 %;
+  significant effects, errors before and after on the held-out last 30 % (in named phases,
+  see its docstring; the selection's machinery in :mod:`.selection`);
 * :mod:`.models`: the model interface (:class:`Model`), :class:`NominalModel`,
   :class:`AugmentedModel`;
 * :mod:`.achievable`: were the logged commands achievable (rotor thrusts in [0, f_max])?

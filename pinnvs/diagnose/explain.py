@@ -341,7 +341,7 @@ def fit_selected(D: Design, ld: LogData, search: Search, rows: Rows, th: Thresho
     """Phase 5: the selected effects fitted and judged.
 
     In order: terms a typical magnitude would not show on this flight are undetermined (left
-    out of the fit, reported without a value); the coefficients are fitted on the training
+    out of the fit, reported without a value; their columns of ``D`` are zeroed in place); the coefficients are fitted on the training
     rows and bootstrapped (:func:`~pinnvs.diagnose.selection._bootstrap`, seeded); an effect
     with no term ``min_t`` standard deviations from zero is dropped; an effect whose final
     fit beside the others leaves its physical bounds is "out of bounds"; an effect whose
