@@ -111,13 +111,19 @@ def test_phi_at_zero_step_is_the_state_exactly(pinn, sets):
     assert torch.equal(out_t, torch.tensor(P.eta))
 
 
-def test_physics_only_pinn_reproduces_the_nominal_flow_map():
+@pytest.fixture(scope="module")
+def physics_only():
+    """A PINN trained on P alone (no data) over the small synthetic envelope, T <= 20 ms."""
+    P = physics_set(600, seed=5, T_max_s=0.02)
+    return PINN(PINNConfig(hidden=(32, 32), max_iter=400, chunk=100)).fit(None, physics=P,
+                                                                          progress=False)
+
+
+def test_physics_only_pinn_reproduces_the_nominal_flow_map(physics_only):
     """No data: the PINN trained on P alone matches the nominal RK4 flow map at T = 20 ms within
     8 % of the state change (RMS over components, each scaled by its own increment; a model
     that predicts no change scores 100 %). Longer training lowers it (5 % at 600 iterations)."""
-    P = physics_set(600, seed=5, T_max_s=0.02)
-    m = PINN(PINNConfig(hidden=(32, 32), max_iter=400, chunk=100)).fit(None, physics=P,
-                                                                       progress=False)
+    m = physics_only
     rng = np.random.default_rng(6)
     eta, u = sample_states(300, rng), sample_inputs(300, rng)
     nom = NominalADVSModel()
@@ -126,6 +132,25 @@ def test_physics_only_pinn_reproduces_the_nominal_flow_map():
     rel = np.sqrt(np.mean(err ** 2, axis=0)) / np.maximum(np.sqrt(np.mean(inc ** 2, axis=0)),
                                                           1e-9)
     assert np.sqrt(np.mean(rel ** 2)) < 0.08, rel
+
+
+def test_physics_only_pinn_input_jacobian_is_the_nominal_B(physics_only):
+    """The NMPC steers with B = dPhi/du at T = 20 ms: a physics-only PINN's B (closed form from
+    the weights) must be the nominal model's (CasADi's derivative of RK4), per input, within
+    15 % (state rows scaled by their spread; :func:`pinnvs.learn.scoring.input_jacobian_errors`).
+    15 %: a steering gain off by that much still leaves a Newton step of the NMPC a descent
+    direction (its cosine with the exact step stays above cos 15 % rad ~ 0.99), and it is twice
+    what this small, short fit reaches (3-7 %). A PINN that learned the flow map but not how the
+    inputs move it (B of another size or sign) fails; so does an untrained one (100 %)."""
+    from pinnvs.learn.scoring import input_jacobian_errors
+
+    rng = np.random.default_rng(9)
+    eta, u = sample_states(200, rng), sample_inputs(200, rng)
+    err = input_jacobian_errors(physics_only, NominalADVSModel(), eta, u, 0.02)
+    assert err["max"] < 0.15, err
+    untrained = PINN(PINNConfig(hidden=(32, 32), max_iter=1, chunk=1)).fit(
+        None, physics=physics_set(50, seed=1, T_max_s=0.02), progress=False)
+    assert input_jacobian_errors(untrained, NominalADVSModel(), eta, u, 0.02)["max"] > 0.5
 
 
 def test_printed_residual_is_an_euler_step_and_flow_residual_is_not():

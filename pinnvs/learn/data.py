@@ -119,6 +119,8 @@ class Envelope:
     moment_xy_max_Nm: float = 0.3
     moment_z_max_Nm: float = 0.05
     image_margin_px: float = 2.0
+    core_fraction: float = 0.0
+    core_scale: float = 1.0
 
     def __post_init__(self):
         lo, hi = self.h_m
@@ -131,6 +133,11 @@ class Envelope:
             v = getattr(self, name)
             if not (v >= 0 and math.isfinite(v)):
                 raise ValueError(f"Envelope.{name} must be finite and >= 0, got {v!r}")
+        if not 0 <= self.core_fraction <= 1:
+            raise ValueError(f"Envelope.core_fraction must be in [0, 1], got "
+                             f"{self.core_fraction!r}")
+        if not 0 < self.core_scale <= 1:
+            raise ValueError(f"Envelope.core_scale must be in (0, 1], got {self.core_scale!r}")
         if self.tilt_max_rad >= math.pi / 2:
             raise ValueError(f"Envelope.tilt_max_rad must be < pi/2, got {self.tilt_max_rad}")
 
@@ -248,7 +255,8 @@ class PhysicsSet:
         group: ``(Np,)`` int, index into ``physics``.
         physics: one :class:`~pinnvs.learn.base.NominalADVSModel` per group.
         f_p: ``(Np, 4n+8)`` the paper's additive noise sample, or None (off).
-        config: the :class:`PhysicsConfig` that made it.
+        config: the :class:`PhysicsConfig` that made it, or a dict describing another origin
+            (:mod:`pinnvs.learn.synthetic`'s sets with a known truth).
     """
 
     T_s: np.ndarray
@@ -257,14 +265,14 @@ class PhysicsSet:
     group: np.ndarray
     physics: tuple
     f_p: np.ndarray | None
-    config: PhysicsConfig
+    config: PhysicsConfig | dict
 
     def __len__(self) -> int:
         return int(self.T_s.shape[0])
 
     @property
     def layout(self) -> StateLayout:
-        return StateLayout(self.config.n_points)
+        return _layout_of(self.eta)
 
     def vector_field(self, eta=None, u=None, with_f_p: bool = True):
         """The physics target ``f_N-ADVS(eta, u) (+ f_p)`` of every point, its group's model.
@@ -314,6 +322,14 @@ class PhysicsSet:
         d.update({n: self.u[:, i] for i, n in enumerate(INPUT_NAMES)})
         d["group"] = self.group
         return pd.DataFrame(d)
+
+
+def _layout_of(eta) -> StateLayout:
+    """The state layout of ``eta (N, 4n+8)``."""
+    width = np.shape(eta)[-1]
+    if (width - 8) % 4 or width < 12:
+        raise ValueError(f"eta has {width} columns; an ADVS state has 4n + 8 (n >= 1)")
+    return StateLayout((width - 8) // 4)
 
 
 def _group_models(config: PhysicsConfig) -> tuple[NominalADVSModel, ...]:
@@ -382,24 +398,32 @@ def _build_physics_columns(config: PhysicsConfig) -> dict[str, np.ndarray]:
     rng = np.random.default_rng([config.seed, 0x50])          # "P"
     lay = StateLayout(n)
     eta = np.empty((N, lay.size))
+    # the motion (velocities, rates, inputs off hover) of a share core_fraction of the points
+    # is drawn from the envelope shrunk by core_scale: dense where the flights mostly are,
+    # and still out to the envelope's edge, where the oscillating flights go
+    motion = np.where(np.random.default_rng([config.seed, 0x434f]).uniform(0, 1, N)
+                      < env.core_fraction, env.core_scale, 1.0)
     for k, mdl in enumerate(models):
         idx = np.flatnonzero(group == k)
         p_cam, eul, yaw_m = _draw_views(rng, idx.size, mdl.f_px, env, CAMERA.marker_size_m)
-        v_xy = _disk(rng, idx.size, env.v_xy_max_mps)
-        v_z = rng.uniform(-env.v_z_max_mps, env.v_z_max_mps, idx.size)
+        k_m = motion[idx]
+        v_xy = _disk(rng, idx.size, env.v_xy_max_mps) * k_m[:, None]
+        v_z = rng.uniform(-env.v_z_max_mps, env.v_z_max_mps, idx.size) * k_m
         rates = np.column_stack([
             rng.uniform(-env.rate_rp_max_radps, env.rate_rp_max_radps, (idx.size, 2)),
-            rng.uniform(-env.rate_yaw_max_radps, env.rate_yaw_max_radps, idx.size)])
+            rng.uniform(-env.rate_yaw_max_radps, env.rate_yaw_max_radps, idx.size)]) \
+            * k_m[:, None]
         for j, i in enumerate(idx):
             P = marker_corners_world([0.0, 0.0, 0.0], yaw_m[j], CAMERA.marker_size_m)[:n]
             eta[i] = state_from_pose(p_cam[j], [v_xy[j, 0], v_xy[j, 1], v_z[j]], eul[j],
                                      rates[j], P, 0.0, mdl.f_px)
     mg = TABLE_I.mass_kg * TABLE_I.g_mps2
     u = np.empty((N, 6))
-    u[:, 0] = mg * (1.0 + rng.uniform(-env.thrust_frac, env.thrust_frac, N))
-    u[:, 1:3] = _disk(rng, N, env.u_xy_max_N)
-    u[:, 3:5] = rng.uniform(-env.moment_xy_max_Nm, env.moment_xy_max_Nm, (N, 2))
-    u[:, 5] = rng.uniform(-env.moment_z_max_Nm, env.moment_z_max_Nm, N)
+    u[:, 0] = mg * (1.0 + rng.uniform(-env.thrust_frac, env.thrust_frac, N) * motion)
+    u[:, 1:3] = _disk(rng, N, env.u_xy_max_N) * motion[:, None]
+    u[:, 3:5] = rng.uniform(-env.moment_xy_max_Nm, env.moment_xy_max_Nm, (N, 2)) \
+        * motion[:, None]
+    u[:, 5] = rng.uniform(-env.moment_z_max_Nm, env.moment_z_max_Nm, N) * motion
     T = config.T_max_s * (1.0 - rng.uniform(0.0, 1.0, N))   # (0, T_max]
     cols = {"T_s": T, "group": group.astype(np.int64)}
     cols.update({f"eta.{c}": eta[:, i] for i, c in enumerate(lay.names)})
@@ -687,7 +711,8 @@ class TransitionSet:
         source: ``(Nr,)`` ``"gazebo"`` | ``"real"``.
         flight: ``(Nr,)`` int, the flight's index in :attr:`flights` (held-out splits by
             flight).
-        config: the :class:`TransitionConfig`.
+        config: the :class:`TransitionConfig`, or a dict describing another origin
+            (:mod:`pinnvs.learn.synthetic`'s flights of a known truth).
         t: ``(Nr,)`` time of ``eta`` in its flight [s]; j: ``(Nr,)`` its log row.
         flights: the :class:`FlightSpec` of every flight of the plan (by index).
     """
@@ -698,7 +723,7 @@ class TransitionSet:
     eta_next: np.ndarray
     source: np.ndarray
     flight: np.ndarray
-    config: TransitionConfig
+    config: TransitionConfig | dict
     t: np.ndarray | None = None
     j: np.ndarray | None = None
     flights: tuple = ()
@@ -708,7 +733,14 @@ class TransitionSet:
 
     @property
     def layout(self) -> StateLayout:
-        return StateLayout(self.config.n_points)
+        return _layout_of(self.eta)
+
+    @property
+    def log_dt_s(self) -> float:
+        """The one-log-step interval [s]: ``1 / log_hz`` of the flights (else the smallest T)."""
+        if isinstance(self.config, TransitionConfig):
+            return 1.0 / self.config.log_hz
+        return float(np.min(self.T_s))
 
     def take(self, idx) -> "TransitionSet":
         """The rows ``idx`` (indices or a boolean mask), in that order."""
@@ -747,7 +779,10 @@ class TransitionSet:
         if not (isinstance(n, (int, np.integer)) and 0 < n <= len(self)):
             raise ValueError(f"subset size must be an integer in 1..{len(self)} (N_r), got {n!r}")
         rng = np.random.default_rng([seed, 0x5355])
-        frac = self.config.gazebo_fraction if gazebo_fraction is None else gazebo_fraction
+        if gazebo_fraction is None:
+            gazebo_fraction = (self.config.gazebo_fraction
+                               if isinstance(self.config, TransitionConfig) else "pool")
+        frac = gazebo_fraction
         if isinstance(frac, str):
             if frac != "pool":
                 raise ValueError(f"gazebo_fraction must be a number in [0, 1] or 'pool', "
@@ -775,7 +810,7 @@ class TransitionSet:
             raise ValueError(f"K must be an integer >= 1, got {K!r}")
         if self.j is None:
             raise ValueError("windows need the log row j of every pair")
-        dt = 1.0 / self.config.log_hz
+        dt = self.log_dt_s
         one = np.abs(self.T_s - dt) < 1e-9
         idx = np.flatnonzero(one)
         f, j = self.flight[idx], self.j[idx]

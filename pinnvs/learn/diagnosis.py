@@ -18,9 +18,17 @@ Translation, per log interval ``k`` (from what the log measured, never the truth
   relation of Eq. 10, ``a_xy = -(h / f) R_cam^UAV(psi)^-1 mean_i(r_dd_i)``; the Euler
   accelerations become the body angular acceleration ``W eul_dd + W_dot eul_d``.
 
+The image channels come from the flow map too, so the diagnosis compares pixels for a learned
+model as it does for the nominal one:
+
+* ``pixel_accel`` (N, 2n) [px/s^2]: the corner accelerations the model predicts over each
+  interval, ``(r_dot(k+1) - r_dot(k)) / dt`` of its step, in the corners' order ``u1, v1, ...``;
+* ``pixel`` (N, 2) [px]: the marker centre (the mean of the corners) the model predicts at
+  ``t_k`` by one step from the row before (NaN on the first row and after a row without image).
+
 Rows where the marker was not seen have no image state: there the horizontal acceleration is the
-nominal rigid body's (:func:`pinnvs.diagnose.models.rigid_body_accel`), and so said in
-:attr:`DiagnosisAdapter.image_rows`.
+nominal rigid body's (:func:`pinnvs.diagnose.models.rigid_body_accel`), the image channels are
+NaN, and so said in :attr:`DiagnosisAdapter.image_rows`.
 """
 from __future__ import annotations
 
@@ -98,6 +106,19 @@ class DiagnosisAdapter:
             for k in np.flatnonzero(ok):
                 R2 = np.asarray(r_cam_uav(NUMPY, eta[k, lay.euler][2]), float)
                 a[k, :2] = -(eta[k, lay.h] / f) * np.linalg.solve(R2, [mean_u[k], mean_v[k]])
+        out = {}
+        if np.any(ok):
+            # the image channels of the flow map itself: the corner accelerations it predicts
+            # over each interval [px/s^2] (N, 2n), and the marker centre it predicts at t_k
+            # from the row before, the mean of its corners [px] (N, 2); NaN without an image
+            r_dd = np.where(ok[:, None], acc[:, lay.r_dot], np.nan)
+            out["pixel_accel"] = r_dd
+            r_next = nxt[:, lay.r]
+            centre = np.column_stack([r_next[:, 0::2].mean(axis=1), r_next[:, 1::2].mean(axis=1)])
+            px = np.full((len(dt), 2), np.nan)
+            prev_ok = ok[:-1] & ok[1:]
+            px[1:][prev_ok] = centre[:-1][prev_ok]
+            out["pixel"] = px
         eul_dd = acc[:, lay.euler_rates]
         alpha = np.empty((len(dt), 3))
         for k in range(len(dt)):
@@ -105,4 +126,4 @@ class DiagnosisAdapter:
                                 list(eul_dd[k]))
             alpha[k] = np.asarray(wd, float)
         self.image_rows = ok
-        return {"accel_world": a, "alpha_body": alpha}
+        return {"accel_world": a, "alpha_body": alpha, **out}

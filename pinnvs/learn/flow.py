@@ -30,7 +30,7 @@ line search (:func:`~pinnvs.learn.train.lbfgs_fit`).
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -39,6 +39,7 @@ from ..augmented import advs_derivative
 from ..symbolic import backend_of
 from .learned import LearnedModel, check_physics_set, check_transition_set, data_hash
 from .scoring import heldout_metric
+from .train import ConfigIO as _ConfigIO, TrainingSettings  # noqa: F401 (re-exported)
 from .replay import TorchReplay
 from .mlp import Affine, init_layers, layers_to_numpy, layers_to_torch, mlp_forward, \
     mlp_forward_tangent, mlp_jacobian
@@ -46,27 +47,15 @@ from .mlp import Affine, init_layers, layers_to_numpy, layers_to_torch, mlp_forw
 __all__ = ["PINNConfig", "PINN", "DataDrivenNet", "RESIDUALS"]
 
 RESIDUALS = ("flow", "printed")
-
-
-class _ConfigIO:
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict):
-        names = {f.name for f in fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"{cls.__name__}: unknown settings {sorted(unknown)}")
-        kw = dict(d)
-        if "hidden" in kw:
-            kw["hidden"] = tuple(kw["hidden"])
-        return cls(**kw)
+DATA_SCALES = ("rate", "residual")
 
 
 @dataclass(frozen=True)
-class PINNConfig(_ConfigIO):
+class PINNConfig(TrainingSettings):
     """Architecture and every training setting of the PINN (and the data-driven net).
+
+    The training settings (``max_iter``, ``chunk``, ``dtype``, ``seed``, ``patience``, ...) are
+    :class:`~pinnvs.learn.train.TrainingSettings`'s; the PINN's own:
 
     Attributes:
         hidden: widths of the tanh hidden layers.
@@ -74,17 +63,9 @@ class PINNConfig(_ConfigIO):
             printed, ``f`` at the initial state).
         physics_weight, data_weight: weights of ``E_p`` and ``E_r`` in the training loss.
         use_physics: False for the data-driven net of [24] (no physics loss, no nominal model).
-        max_iter: L-BFGS iterations; chunk: iterations between held-out checks;
-        history_size: L-BFGS curvature pairs; tolerance_grad, tolerance_change: its stops.
-        dtype: ``"float64"`` or ``"float32"`` for training (saved weights are float64).
-        seed: initial weights (same seed, same data -> same weights).
-        threads: torch CPU threads during training.
-        final_scale: the last layer's initial weights are scaled by it (a small start).
-        rate_floor: floor of the per-component rate scale [state/s].
-        patience, min_delta: stop once the held-out loss (when ``fit`` watches one; else the
-            training loss) has not improved by ``min_delta`` (relative) for ``patience``
-            chunks (None: never).
-        restore_best: end with the weights of the best held-out check (early stopping).
+        data_scale: the per-component scale of the data residual (:meth:`PINN._data_scale`):
+            ``"rate"`` (the output rate scale) or ``"residual"`` (the nominal model's
+            one-step residual on D: its noise and unmodelled effects).
     """
 
     hidden: tuple = (64, 64)
@@ -92,31 +73,18 @@ class PINNConfig(_ConfigIO):
     physics_weight: float = 1.0
     data_weight: float = 1.0
     use_physics: bool = True
-    max_iter: int = 2000
-    chunk: int = 25
-    history_size: int = 50
-    tolerance_grad: float = 1e-10
-    tolerance_change: float = 1e-14
-    dtype: str = "float64"
-    seed: int = 0
-    threads: int = 1
-    final_scale: float = 0.1
-    rate_floor: float = 1e-3
-    patience: int | None = None
-    min_delta: float = 0.01
-    restore_best: bool = False
+    data_scale: str = "rate"
 
     def __post_init__(self):
+        if self.data_scale not in DATA_SCALES:
+            raise ValueError(f"data_scale must be one of {DATA_SCALES}, got {self.data_scale!r}")
         if self.residual not in RESIDUALS:
             raise ValueError(f"residual must be one of {RESIDUALS}, got {self.residual!r}")
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
             raise ValueError(f"hidden must be a non-empty tuple of widths >= 1, got {self.hidden}")
         if self.physics_weight < 0 or self.data_weight < 0:
             raise ValueError("physics_weight and data_weight must be >= 0")
-        if self.max_iter < 1 or self.chunk < 1:
-            raise ValueError(f"max_iter and chunk must be >= 1, got {self.max_iter}, {self.chunk}")
-        if self.dtype not in ("float64", "float32"):
-            raise ValueError(f"dtype must be 'float64' or 'float32', got {self.dtype!r}")
+        super().__post_init__()
 
 
 def _torch_dtype(name: str):
@@ -155,6 +123,7 @@ class _FlowNet(LearnedModel):
         self._torch_layers = {}
         self.in_eta = self.in_u = self.out = None
         self.T_scale = 1.0
+        self.data_scale = None
 
     # --- the model, once, on the backend shim --------------------------------------------------
     def features(self, T, eta, u):
@@ -227,6 +196,28 @@ class _FlowNet(LearnedModel):
         else:
             rate = (np.asarray(D.eta_next) - np.asarray(D.eta)) / np.asarray(D.T_s)[:, None]
         self.out = Affine.fit(rate, floor=self.config.rate_floor)
+        self.data_scale = None if D is None else self._data_scale(D)
+
+    def _data_scale(self, D) -> np.ndarray:
+        """Per-component scale of the data residual ``(Phi - y) / T`` [state/s] (Eq. 18's terms).
+
+        ``data_scale="rate"``: the output rate scale ``s`` (as the physics loss). ``"residual"``:
+        the RMS of the *nominal* model's one-step rate residual ``(F_N(T, eta, u) - y) / T`` on D
+        per component (floored at ``s``): what the nominal model cannot explain, measurement
+        noise and unmodelled effects alike. It weighs each channel by the inverse of its noise
+        (the Gaussian maximum-likelihood weighting), so the measured pixel rates, whose 20 ms
+        differences are mostly noise, no longer outweigh the height and the pixels. The
+        data-driven net has no nominal model and always uses ``s``.
+        """
+        if self.config.data_scale == "rate" or not self.config.use_physics:
+            return self.out.scale
+        from .base import NominalADVSModel
+        from .scoring import predict_transitions
+
+        nominal = NominalADVSModel(n_points=self.layout.n_points)
+        res = (predict_transitions(nominal, D) - np.asarray(D.eta_next)) \
+            / np.asarray(D.T_s)[:, None]
+        return np.maximum(np.sqrt(np.mean(res ** 2, axis=0)), self.out.scale)
 
     def fit(self, data=None, physics=None, heldout=None, target_heldout=None,
             progress: bool = True):
@@ -284,6 +275,7 @@ class _FlowNet(LearnedModel):
 
         cfg = self.config
         inv_s = torch.as_tensor(1.0 / self.out.scale, dtype=dtype)
+        inv_sD = None if D is None else torch.as_tensor(1.0 / self.data_scale, dtype=dtype)
         tens = lambda a: torch.tensor(np.asarray(a, dtype=float), dtype=dtype)  # noqa: E731
         if D is not None:
             TD, eD, uD, yD = tens(D.T_s), tens(D.eta), tens(D.u), tens(D.eta_next)
@@ -309,7 +301,7 @@ class _FlowNet(LearnedModel):
                 parts["physics"] = float(Ep.detach())
             if D is not None:
                 phi = self.phi(TD, eD, uD, layers)
-                Er = torch.mean((((phi - yD) / TD[:, None]) * inv_s) ** 2)
+                Er = torch.mean((((phi - yD) / TD[:, None]) * inv_sD) ** 2)
                 total = total + cfg.data_weight * Er
                 parts["data"] = float(Er.detach())
             return total, parts

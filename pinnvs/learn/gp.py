@@ -27,7 +27,7 @@ import numpy as np
 from ..augmented import StateLayout
 from ..symbolic import backend_of
 from .base import NominalADVSModel
-from .flow import _ConfigIO
+from .train import ConfigIO as _ConfigIO
 from .learned import LearnedModel, check_transition_set, data_hash
 from .mlp import Affine
 

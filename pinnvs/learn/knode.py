@@ -19,45 +19,32 @@ import numpy as np
 from ..augmented import StateLayout
 from ..symbolic import backend_of, rk4
 from .base import NominalADVSModel
-from .flow import _ConfigIO, _torch_dtype, train_layers, vector_field_replay
+from .flow import _torch_dtype, train_layers, vector_field_replay
 from .learned import LearnedModel, check_transition_set, data_hash
 from .mlp import Affine, init_layers, layers_to_numpy, layers_to_torch, mlp_forward
+from .train import TrainingSettings
 
 __all__ = ["KNODEConfig", "KNODE"]
 
 
 @dataclass(frozen=True)
-class KNODEConfig(_ConfigIO):
-    """Architecture and training settings of KNODE.
+class KNODEConfig(TrainingSettings):
+    """Architecture and training settings of KNODE (the training settings are
+    :class:`~pinnvs.learn.train.TrainingSettings`, shared with the PINN).
 
     Attributes:
         hidden: tanh hidden widths; nominal_model: ``"paper"`` or ``"full"`` (Table I, the
-        nominal camera); rk4_steps_per_s: RK4 steps per second of ``T`` (50: one step at 20 ms);
-        the rest as :class:`~pinnvs.learn.flow.PINNConfig`.
+        nominal camera); rk4_steps_per_s: RK4 steps per second of ``T`` (50: one step at 20 ms).
     """
 
     hidden: tuple = (64, 64)
     nominal_model: str = "paper"
     rk4_steps_per_s: float = 50.0
-    max_iter: int = 2000
-    chunk: int = 25
-    history_size: int = 50
-    tolerance_grad: float = 1e-10
-    tolerance_change: float = 1e-14
-    dtype: str = "float64"
-    seed: int = 0
-    threads: int = 1
-    final_scale: float = 0.1
-    rate_floor: float = 1e-3
-    patience: int | None = None
-    min_delta: float = 0.01
-    restore_best: bool = False
 
     def __post_init__(self):
         if self.rk4_steps_per_s <= 0:
             raise ValueError(f"rk4_steps_per_s must be > 0, got {self.rk4_steps_per_s}")
-        if self.max_iter < 1 or self.chunk < 1:
-            raise ValueError("max_iter and chunk must be >= 1")
+        super().__post_init__()
 
 
 class KNODE(LearnedModel):

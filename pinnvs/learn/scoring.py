@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["rate_scale_of", "one_step_loss", "open_loop_errors", "predict_transitions",
-           "heldout_metric"]
+           "heldout_metric", "input_jacobian_errors"]
 
 
 def predict_transitions(model, D) -> np.ndarray:
@@ -107,3 +107,32 @@ def heldout_metric(H, kind: str = "one_step", horizon_s: float = 0.2):
     if kind == "open_loop":
         return lambda model: open_loop_errors(model, H, (horizon_s,))["pixel_rms_px"][0]
     raise ValueError(f"kind must be 'one_step' or 'open_loop', got {kind!r}")
+
+
+def input_jacobian_errors(model, reference, eta, u, T: float = 0.02, state_scale=None) -> dict:
+    """Relative error of a model's input Jacobian ``B = dF/du`` against a reference model's,
+    per input, over the states ``eta (N, 4n+8)`` and inputs ``u (N, 6)`` at step ``T`` [s].
+
+    Each state row is divided by ``state_scale`` (default: the standard deviation of that state
+    component over ``eta``, floored at 1e-9 of its largest), so rows of different units
+    compare; then for input ``j``, ``||dB_j|| / ||B_ref_j||`` (Frobenius norms over the states
+    and the samples). The NMPC's gradient with respect to its plan is ``B``'s, so this is how
+    far the learned model's steering is off. Returns ``{input name: error [-]}`` (and
+    ``"max"``).
+    """
+    from ..augmented import INPUT_NAMES
+
+    eta = np.atleast_2d(np.asarray(eta, float))
+    u = np.atleast_2d(np.asarray(u, float))
+    _, B = model.linearize(eta, u, T)
+    _, B_ref = reference.linearize(eta, u, T)
+    sc = np.std(eta, axis=0) if state_scale is None else np.asarray(state_scale, float)
+    sc = np.maximum(sc, 1e-9 * max(float(np.max(sc)), 1e-300))
+    dB = (B - B_ref) / sc[None, :, None]
+    Br = B_ref / sc[None, :, None]
+    out = {}
+    for j, name in enumerate(INPUT_NAMES):
+        den = np.sqrt(np.sum(Br[:, :, j] ** 2))
+        out[name] = float(np.sqrt(np.sum(dB[:, :, j] ** 2)) / den) if den > 0 else float("nan")
+    out["max"] = float(np.nanmax(list(out.values())))
+    return out

@@ -1,7 +1,7 @@
 """Synthetic physics and transition sets with a *known* truth: for tests, benchmarks and checks.
 
-The sets have the fields of :mod:`pinnvs.learn.data`'s ``PhysicsSet`` / ``TransitionSet`` (see
-:mod:`pinnvs.learn.learned`), but their "truth" is a vector field we write down: the nominal
+The sets are :mod:`pinnvs.learn.data`'s ``PhysicsSet`` / ``TransitionSet`` (their ``config`` a
+dict saying how they were made), but their "truth" is a vector field we write down: the nominal
 ADVS model (:func:`pinnvs.augmented.advs_derivative`) plus a known residual
 (:class:`LinearDrag`: every velocity-like state decays at a stated rate). A learned model fitted
 on them can be judged against that truth exactly, which the simulator's flights cannot offer.
@@ -12,7 +12,7 @@ about 1 m/s, small attitudes; inputs around hover.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -20,9 +20,9 @@ from ..augmented import StateLayout, advs_derivative
 from ..params import CAMERA, TABLE_I
 from ..symbolic import rk4
 from .base import NominalADVSModel
+from .data import PhysicsSet, TransitionSet
 
-__all__ = ["Envelope", "LinearDrag", "SyntheticPhysicsSet", "SyntheticTransitionSet",
-           "sample_states", "sample_inputs", "physics_set", "transition_set", "truth_rate"]
+__all__ = ["Envelope", "LinearDrag", "sample_states", "sample_inputs", "physics_set", "transition_set", "truth_rate"]
 
 
 @dataclass(frozen=True)
@@ -104,41 +104,9 @@ def sample_inputs(n: int, rng: np.random.Generator, env: Envelope = Envelope(),
                             rng.uniform(-env.moment_Nm, env.moment_Nm, (n, 3))])
 
 
-@dataclass
-class SyntheticPhysicsSet:
-    """A physics set P (fields as :mod:`pinnvs.learn.data`'s ``PhysicsSet``)."""
-
-    T_s: np.ndarray
-    eta: np.ndarray
-    u: np.ndarray
-    group: np.ndarray
-    physics: tuple
-    f_p: np.ndarray | None = None
-    config: dict = field(default_factory=dict)
-
-    def __len__(self):
-        return len(self.T_s)
-
-
-@dataclass
-class SyntheticTransitionSet:
-    """A transition set D (fields as :mod:`pinnvs.learn.data`'s ``TransitionSet``)."""
-
-    T_s: np.ndarray
-    eta: np.ndarray
-    u: np.ndarray
-    eta_next: np.ndarray
-    source: np.ndarray
-    flight: np.ndarray
-    config: dict = field(default_factory=dict)
-
-    def __len__(self):
-        return len(self.T_s)
-
-
 def physics_set(n: int, seed: int = 0, T_max_s: float = 0.02, env: Envelope = Envelope(),
                 nominal: NominalADVSModel | None = None, f_p_std: float | None = None,
-                n_points: int = 4) -> SyntheticPhysicsSet:
+                n_points: int = 4) -> PhysicsSet:
     """Collocation points ``(T, eta, u)`` with ``T ~ U(0, T_max]`` on one nominal model;
     ``f_p_std`` adds the paper's additive ``f_p ~ N(0, f_p_std^2)`` on every component."""
     rng = np.random.default_rng(seed)
@@ -147,14 +115,14 @@ def physics_set(n: int, seed: int = 0, T_max_s: float = 0.02, env: Envelope = En
     eta = sample_states(n, rng, env, n_points, f_px=nominal.f_px)
     u = sample_inputs(n, rng, env, nominal.params)
     f_p = None if f_p_std is None else rng.normal(0.0, f_p_std, eta.shape)
-    return SyntheticPhysicsSet(T, eta, u, np.zeros(n, int), (nominal,), f_p,
-                               {"kind": "synthetic", "n": n, "seed": seed, "T_max_s": T_max_s})
+    return PhysicsSet(T, eta, u, np.zeros(n, int), (nominal,), f_p,
+                      {"kind": "synthetic", "n": n, "seed": seed, "T_max_s": T_max_s})
 
 
 def transition_set(n_flights: int, steps: int, seed: int = 0, T_s: float = 0.02,
                    drag: LinearDrag | None = LinearDrag(), env: Envelope = Envelope(),
                    model: str = "paper", n_points: int = 4, rk4_steps: int = 4,
-                   source: str = "gazebo") -> SyntheticTransitionSet:
+                   source: str = "gazebo") -> TransitionSet:
     """``n_flights`` open-loop "flights" of ``steps`` transitions of the synthetic truth.
 
     Each starts at a drawn state; its input is a drawn hover input plus a slow sinusoid
@@ -178,7 +146,8 @@ def transition_set(n_flights: int, steps: int, seed: int = 0, T_s: float = 0.02,
         eta = nxt
     stack = lambda a: np.stack(a, axis=1).reshape(n_flights * steps, -1)  # noqa: E731
     n = n_flights * steps
-    return SyntheticTransitionSet(np.full(n, T_s), stack(etas), stack(us), stack(nexts),
-                                  np.full(n, source), np.repeat(np.arange(n_flights), steps),
-                                  {"kind": "synthetic", "seed": seed, "drag": repr(drag),
-                                   "size": lay.size})
+    j = np.tile(np.arange(steps), n_flights)
+    return TransitionSet(np.full(n, T_s), stack(etas), stack(us), stack(nexts),
+                         np.full(n, source, dtype="<U6"), np.repeat(np.arange(n_flights), steps),
+                         {"kind": "synthetic", "seed": seed, "drag": repr(drag),
+                          "size": lay.size}, t=j * T_s, j=j)

@@ -19,13 +19,75 @@ at the end: early stopping on a validation set.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 import time
 from typing import Callable
 
 import numpy as np
 
-__all__ = ["TrainHistory", "lbfgs_fit"]
+__all__ = ["ConfigIO", "TrainingSettings", "TrainHistory", "lbfgs_fit"]
+
+
+class ConfigIO:
+    """``to_dict`` / ``from_dict`` of a frozen config dataclass (unknown keys refused)."""
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        names = {f.name for f in fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"{cls.__name__}: unknown settings {sorted(unknown)}")
+        kw = dict(d)
+        if "hidden" in kw:
+            kw["hidden"] = tuple(kw["hidden"])
+        return cls(**kw)
+
+
+@dataclass(frozen=True)
+class TrainingSettings(ConfigIO):
+    """The training settings every network model shares (PINN, data-driven net, KNODE): one
+    definition, inherited by :class:`~pinnvs.learn.flow.PINNConfig` and
+    :class:`~pinnvs.learn.knode.KNODEConfig`, read by :func:`lbfgs_fit`.
+
+    Attributes:
+        max_iter: L-BFGS iterations; chunk: iterations between held-out checks;
+        history_size: L-BFGS curvature pairs; tolerance_grad, tolerance_change: its stops.
+        dtype: ``"float64"`` or ``"float32"`` for training (saved weights are float64).
+        seed: initial weights (same seed, same data -> same weights).
+        threads: torch CPU threads during training.
+        final_scale: the last layer's initial weights are scaled by it (a small start).
+        rate_floor: floor of the per-component rate scale [state/s].
+        patience, min_delta: stop once the held-out loss (when ``fit`` watches one; else the
+            training loss) has not improved by ``min_delta`` (relative) for ``patience``
+            chunks (None: never).
+        restore_best: end with the weights of the best held-out check (early stopping).
+    """
+
+    max_iter: int = 2000
+    chunk: int = 25
+    history_size: int = 50
+    tolerance_grad: float = 1e-10
+    tolerance_change: float = 1e-14
+    dtype: str = "float64"
+    seed: int = 0
+    threads: int = 1
+    final_scale: float = 0.1
+    rate_floor: float = 1e-3
+    patience: int | None = None
+    min_delta: float = 0.01
+    restore_best: bool = False
+
+    def __post_init__(self):
+        if self.max_iter < 1 or self.chunk < 1:
+            raise ValueError(f"max_iter and chunk must be >= 1, got {self.max_iter}, "
+                             f"{self.chunk}")
+        if self.dtype not in ("float64", "float32"):
+            raise ValueError(f"dtype must be 'float64' or 'float32', got {self.dtype!r}")
+        if self.patience is not None and self.patience < 1:
+            raise ValueError(f"patience must be None or >= 1, got {self.patience}")
 
 
 @dataclass
@@ -56,6 +118,15 @@ class TrainHistory:
         return cls(**d)
 
 
+class _NoBar:
+    """The progress bar's methods, doing nothing (``progress=False``)."""
+
+    def update(self, *a, **k):
+        pass
+
+    set_postfix = close = update
+
+
 def lbfgs_fit(params: list, loss_fn: Callable[[], tuple], *, max_iter: int, chunk: int = 25,
               history_size: int = 50, tolerance_grad: float = 1e-10,
               tolerance_change: float = 1e-14, heldout_fn: Callable[[], float] | None = None,
@@ -76,7 +147,6 @@ def lbfgs_fit(params: list, loss_fn: Callable[[], tuple], *, max_iter: int, chun
         restore_best: end with the weights of the best held-out check.
     """
     import torch
-    from ..progress import tqdm
 
     if max_iter < 1:
         raise ValueError(f"max_iter must be >= 1, got {max_iter}")
@@ -97,7 +167,11 @@ def lbfgs_fit(params: list, loss_fn: Callable[[], tuple], *, max_iter: int, chun
     done = 0
     best, stale = float("inf"), 0
     best_ho, best_params = float("inf"), None
-    bar = tqdm(total=max_iter, desc=desc, disable=not progress, leave=False)
+    if progress:        # tqdm imported only when a bar is shown: nothing on stderr otherwise
+        from ..progress import tqdm
+        bar = tqdm(total=max_iter, desc=desc, leave=False)
+    else:
+        bar = _NoBar()
     try:
         while True:
             want = min(chunk, max_iter - done)
