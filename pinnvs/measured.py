@@ -86,7 +86,8 @@ from .control.base import Observation
 from .frames import R_BODY_CAM_NOMINAL, quat_to_rotmat, rotmat_to_euler
 from .params import TABLE_I, MultirotorParams
 
-__all__ = ["ADVSStateEstimator", "advs_states_from_log", "smooth_pixel_states", "advs_input", "advs_inputs_from_log",
+__all__ = ["ADVSStateEstimator", "advs_states_from_log", "smooth_pixel_states", "attitude_at", "level_pixels_batch",
+           "estimate_image_latency_s", "image_latency_from_log", "LATENCY_GRID_S", "advs_input", "advs_inputs_from_log",
            "wrench_from_advs_input", "euler_rates_from_body_rates", "marker_height_m",
            "range_height_m", "H_SOURCES"]
 
@@ -209,6 +210,10 @@ class ADVSStateEstimator:
         unwrap_yaw: keep ``psi`` continuous over the flight.
         level_camera: ``r`` and ``r_dot`` of the virtual level camera (module docstring)
             instead of the body camera's raw pixels.
+        image_latency_s: the camera's latency [s]: a frame stamped ``image_t`` was captured
+            at ``image_t - image_latency_s``, and is turned into the level camera with the
+            attitude then (a calibration, e.g. :func:`estimate_image_latency_s` on a log; an
+            attribute, so an online estimate may update it).
     """
 
     def __init__(self, n_points: int = 4, f_px: float | None = None,
@@ -219,7 +224,8 @@ class ADVSStateEstimator:
                  h_source: str = "range", h_coast_s: float = 1.0,
                  rate_filter_tau_s: float = 0.0,
                  max_frame_gap_s: float = 0.1, max_pixel_rate_px_s: float = 3000.0,
-                 unwrap_yaw: bool = True, level_camera: bool = False):
+                 unwrap_yaw: bool = True, level_camera: bool = False,
+                 image_latency_s: float = 0.0):
         if not 1 <= int(n_points) <= 4:
             raise ValueError(f"n_points must be 1..4 (the marker's corners), got {n_points!r}")
         if h_source not in H_SOURCES:
@@ -255,6 +261,9 @@ class ADVSStateEstimator:
         self.max_pixel_rate_px_s = float(max_pixel_rate_px_s)
         self.unwrap_yaw = bool(unwrap_yaw)
         self.level_camera = bool(level_camera)
+        if not 0.0 <= image_latency_s < 1.0:
+            raise ValueError(f"image_latency_s [s] must be in [0, 1), got {image_latency_s!r}")
+        self.image_latency_s = float(image_latency_s)
         self.reset()
 
     def reset(self) -> None:
@@ -269,14 +278,19 @@ class ADVSStateEstimator:
         self.valid = False
         self.h_source = "none"
         self.image_age_s = math.nan
-        self._R_hist: list[tuple[float, np.ndarray]] = []    # (t, R_wb) of recent ticks
+        self._q_hist: list[tuple[float, np.ndarray]] = []    # (t, q_wb) of recent ticks
 
     def _R_at(self, t: float) -> np.ndarray:
-        """The attitude estimate at the last tick at or before ``t`` (a frame's time)."""
-        for th, R in reversed(self._R_hist):
-            if th <= t + 1e-9:
-                return R
-        return self._R_hist[0][1]
+        """The attitude estimate at ``t`` (a frame's capture time), interpolated between the
+        ticks around it (:func:`attitude_at`)."""
+        hist = self._q_hist
+        i = len(hist) - 1
+        while i > 0 and hist[i][0] > t + 1e-12:      # the latest tick at or before t
+            i -= 1
+        pair = hist[i:i + 2]
+        ts = np.array([th for th, _ in pair])
+        qs = np.array([q for _, q in pair])
+        return quat_to_rotmat(attitude_at(ts, qs, np.array([t]))[0])
 
     def _pixels(self, uv: np.ndarray, image_t: float) -> np.ndarray | None:
         """The state's first n corners, flat (2n,): raw, or in the level camera (None where a
@@ -323,11 +337,13 @@ class ADVSStateEstimator:
 
     def update(self, obs: Observation) -> np.ndarray:
         """``eta`` ``(4n+8,)`` at ``obs.t`` (NaN where not measured; see :attr:`valid`)."""
-        image_t = float(obs.image_t)
-        R = quat_to_rotmat(np.asarray(obs.q_wb, dtype=float))
+        # the frame's capture time: its stamp less the camera's latency (0 unless calibrated)
+        image_t = float(obs.image_t) - self.image_latency_s
+        q = np.asarray(obs.q_wb, dtype=float)
+        R = quat_to_rotmat(q)
         if self.level_camera:
-            self._R_hist.append((float(obs.t), R))
-            del self._R_hist[:-(2 + int(self.max_frame_gap_s * 1000))]   # a frame gap at 1 kHz
+            self._q_hist.append((float(obs.t), q))
+            del self._q_hist[:-64]                 # > 1 s at 50 Hz: past any latency or gap
         if self._image_t is None or image_t > self._image_t:
             self._new_frame(image_t, obs.uv_px, obs.visible)
         self.image_age_s = float(obs.t) - image_t
@@ -415,6 +431,120 @@ def _frame_times(log) -> tuple[np.ndarray, np.ndarray]:
     new[1:] = ~same
     first = np.maximum.accumulate(np.where(new, np.arange(len(t)), 0))
     return t[first], new
+
+
+def attitude_at(t_ticks: np.ndarray, q_ticks: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``(K, 4)`` at times ``t (K,)`` [s] from the ticks' estimates
+    ``q_ticks (M, 4)`` at ``t_ticks (M,)`` (increasing): normalised linear interpolation
+    between the two ticks around each time, the nearer sign of the later one (q and -q are
+    one attitude); held at the ends."""
+    t_ticks = np.asarray(t_ticks, dtype=float)
+    q = np.asarray(q_ticks, dtype=float).reshape(-1, 4)
+    t = np.atleast_1d(np.asarray(t, dtype=float))
+    if len(t_ticks) == 1:
+        return np.repeat(q, len(t), axis=0)
+    i = np.clip(np.searchsorted(t_ticks, t, side="right") - 1, 0, len(t_ticks) - 2)
+    w = np.clip((t - t_ticks[i]) / np.maximum(t_ticks[i + 1] - t_ticks[i], 1e-12), 0.0, 1.0)
+    q0, q1 = q[i], q[i + 1]
+    q1 = np.where((np.sum(q0 * q1, axis=1) < 0)[:, None], -q1, q1)
+    out = (1.0 - w)[:, None] * q0 + w[:, None] * q1
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def level_pixels_batch(uv_px: np.ndarray, R_world_body: np.ndarray, f_px: float,
+                       R_body_cam=R_BODY_CAM_NOMINAL) -> np.ndarray:
+    """:func:`pinnvs.camera.level_camera_pixels` for ``K`` frames at once: ``uv_px (K, n, 2)``
+    [px] seen with attitudes ``R_world_body (K, 3, 3)`` -> ``(K, n, 2)`` [px] (NaN for a ray
+    above the level camera's horizon)."""
+    R = np.asarray(R_world_body, dtype=float)
+    psi = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+    c, s = np.cos(psi), np.sin(psi)
+    Rz = np.zeros_like(R)
+    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
+    Rbc = np.asarray(R_body_cam, dtype=float)
+    M = Rbc.T[None] @ np.transpose(Rz, (0, 2, 1)) @ R @ Rbc[None]
+    uv = np.asarray(uv_px, dtype=float)
+    rays = np.concatenate([uv / f_px, np.ones(uv.shape[:-1] + (1,))], axis=-1)
+    lv = np.einsum("kij,knj->kni", M, rays)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = f_px * lv[..., :2] / lv[..., 2:3]
+    out[lv[..., 2] <= 0] = np.nan
+    return out
+
+
+#: the latencies :func:`estimate_image_latency_s` tries [s]
+LATENCY_GRID_S = tuple(np.round(np.arange(0.0, 0.1001, 0.005), 3))
+
+
+def estimate_image_latency_s(frame_t: np.ndarray, uv_px: np.ndarray, t_ticks: np.ndarray,
+                             q_ticks: np.ndarray, f_px: float, R_body_cam=R_BODY_CAM_NOMINAL,
+                             grid_s=LATENCY_GRID_S, max_frame_gap_s: float = 0.1,
+                             min_gain: float = 0.1, band: int = 9) -> tuple[float | None, np.ndarray]:
+    """The camera's latency [s] from the frames and the attitude estimates alone.
+
+    A frame turned into the level camera with the attitude of the wrong time keeps a part of
+    the vehicle's own rotation (``f`` times the attitude change over the error: 250 px/rad
+    here), which the smooth translation of the marker does not have. For each latency ``d`` of
+    ``grid_s`` the frames are turned with the attitude at ``frame_t - d``
+    (:func:`attitude_at`), and the cost is the mean square of the level pixels' second
+    difference over consecutive frames (no gap over ``max_frame_gap_s``): the latency is the
+    minimiser. This is the temporal calibration of a camera against an IMU (as Kalibr's or
+    VINS-Mono's time offset), done on the attitude estimate. With ``band > 1`` the cost is the
+    mean square of the level pixels' first difference less its ``band``-frame moving average
+    (a band-pass: the translation's slow part and most of the white corner noise removed),
+    which separates the latencies better than the second difference (``band = 0``) on
+    simulated flights with known delays.
+
+    Args:
+        frame_t: ``(K,)`` the frames' stamps [s]; uv_px: ``(K, n, 2)`` their corners [px]
+            (NaN where not seen); t_ticks, q_ticks: ``(M,)``, ``(M, 4)`` the attitude
+            estimates; f_px: focal length [px].
+        min_gain: the minimum must be this much (relative) below the cost at the grid's
+            worst: otherwise the flight rotated too little to tell, and None is returned.
+    Returns:
+        ``(latency_s or None, costs (len(grid_s),))``.
+    """
+    frame_t = np.asarray(frame_t, dtype=float)
+    uv = np.asarray(uv_px, dtype=float)
+    seen = np.all(np.isfinite(uv.reshape(len(uv), -1)), axis=1)
+    ok3 = np.zeros(len(uv), dtype=bool)         # frames k with k-1, k, k+1 seen, no gap
+    if len(uv) >= 3:
+        gap = np.diff(frame_t) <= max_frame_gap_s
+        ok3[1:-1] = seen[:-2] & seen[1:-1] & seen[2:] & gap[:-1] & gap[1:]
+    costs = np.full(len(grid_s), np.nan)
+    if ok3.sum() < 5:
+        return None, costs
+    for i, d in enumerate(grid_s):
+        R = quat_to_rotmat(attitude_at(t_ticks, q_ticks, frame_t - d))
+        lv = level_pixels_batch(uv, R, f_px, R_body_cam).reshape(len(uv), -1)
+        d2 = lv[2:] - 2.0 * lv[1:-1] + lv[:-2]
+        costs[i] = float(np.nanmean(d2[ok3[1:-1]] ** 2))
+        if band:
+            d1 = lv[1:] - lv[:-1]
+            k = np.ones(band) / band
+            hp = d1 - np.apply_along_axis(lambda c: np.convolve(c, k, mode="same"), 0, d1)
+            costs[i] = float(np.nanmean(hp[ok3[1:]] ** 2))
+    if not np.all(np.isfinite(costs)):
+        return None, costs
+    best = int(np.argmin(costs))
+    if costs.max() < 1e-12 or costs[best] > (1.0 - min_gain) * costs.max():
+        return None, costs                      # (no rotation seen: nothing to tell by)
+    return float(grid_s[best]), costs
+
+
+def image_latency_from_log(log, f_px: float | None = None, **kwargs):
+    """:func:`estimate_image_latency_s` over a log's new frames and attitude estimates
+    (measured columns only). Returns ``(latency_s or None, costs)``."""
+    if not log.has_image:
+        raise ValueError("image_latency_from_log needs the image columns u1 v1 ... u4 v4 [px]")
+    image_t, new = _frame_times(log)
+    uv = log.pixels.reshape(len(log.t), -1, 2)
+    f = float(log.meta["f"]) if f_px is None else float(f_px)
+    if "R_body_cam" in log.meta and "R_body_cam" not in kwargs:
+        kwargs["R_body_cam"] = np.asarray(log.meta["R_body_cam"], dtype=float)
+    vis = (log.col("visible") > 0.5) if "visible" in log.data.columns else np.ones(len(uv), bool)
+    uv = np.where(vis[:, None, None], uv, np.nan)
+    return estimate_image_latency_s(image_t[new], uv[new], log.t, log.q_wb, f, **kwargs)
 
 
 def smooth_pixel_states(eta: np.ndarray, valid: np.ndarray, image_t: np.ndarray,
@@ -528,6 +658,8 @@ def advs_states_from_log(log, estimator: ADVSStateEstimator | None = None,
         if "t_body_range" in meta:
             kw["t_body_range_m"] = np.asarray(meta["t_body_range"], dtype=float)
         kw.update(kwargs)
+        if kw.get("image_latency_s") == "auto":
+            kw["image_latency_s"] = image_latency_from_log(log, kw["f_px"])[0] or 0.0
         estimator = ADVSStateEstimator(**kw)
     elif kwargs:
         raise TypeError("pass either an estimator or its keyword arguments, not both")

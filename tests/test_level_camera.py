@@ -85,3 +85,57 @@ def test_level_pixels_use_the_attitude_at_the_frame_time():
                       range_m=np.nan)
     eta = est.update(obs)
     np.testing.assert_allclose(eta[lay.r], level, atol=1e-9)
+
+
+# --- the camera's latency --------------------------------------------------------------------
+from pinnvs.frames import quat_to_rotmat  # noqa: E402
+from pinnvs.measured import attitude_at, estimate_image_latency_s  # noqa: E402
+
+
+def test_attitude_interpolation_between_ticks():
+    """Rotation about one axis at a constant rate: the interpolated attitude's angle is the
+    linear one to well under a milliradian at 20 ms ticks (nlerp against the exact slerp)."""
+    rate = 2.0                                           # rad/s about body x
+    t_k = 0.02 * np.arange(10)
+    q_k = np.array([rotmat_to_quat(euler_to_rotmat(rate * t, 0.0, 0.3)) for t in t_k])
+    t = np.array([0.013, 0.051, 0.117])
+    R = quat_to_rotmat(attitude_at(t_k, q_k, t))
+    for Ri, ti in zip(R, t):
+        np.testing.assert_allclose(Ri, euler_to_rotmat(rate * ti, 0.0, 0.3), atol=2e-4)
+
+
+def test_latency_is_recovered_from_frames_and_attitudes():
+    """The vehicle rocks above a still marker; each frame is stamped ``d`` after it was taken:
+    the estimate is ``d`` (on the grid), and a vehicle that does not rotate gives None."""
+    t_k = 0.02 * np.arange(150)
+    eul = lambda t: (0.15 * np.sin(2 * np.pi * 1.3 * t), 0.1 * np.cos(2 * np.pi * 0.9 * t), 0.5)
+    q_k = np.array([rotmat_to_quat(euler_to_rotmat(*eul(t))) for t in t_k])
+    for d in (0.0, 0.02, 0.045, 0.08):
+        cap = t_k[5:]                                   # capture times, stamped cap + d
+        uv = np.array([_obs(tc, eul(tc))[1] for tc in cap])
+        est, costs = estimate_image_latency_s(cap + d, uv, t_k, q_k, F_PX)
+        assert est == pytest.approx(d, abs=0.0026), (d, est)
+        assert np.argmin(costs) == int(round(est / 0.005))
+    still = np.array([rotmat_to_quat(euler_to_rotmat(0.0, 0.0, 0.5))] * len(t_k))
+    uv = np.array([_obs(tc, (0.0, 0.0, 0.5))[1] for tc in t_k[5:]])
+    est, _ = estimate_image_latency_s(t_k[5:] + 0.04, uv, t_k, still, F_PX)
+    assert est is None
+
+
+def test_nmpc_estimates_the_latency_online_and_tracks():
+    """A 60 ms camera latency, unknown to the controller: with the latency 0 the level camera
+    keeps part of the vehicle's own rotation and the NMPC loses the marker; estimated online
+    it tracks (the truth judges; the controller never reads it)."""
+    from pinnvs.control.mpc.controller import NMPCController
+    from pinnvs.control.mpc.flights import fly_tracking
+    from pinnvs.effects.catalog import PixelLatency
+
+    out = {}
+    for lat in (0.0, "auto"):
+        c = NMPCController(image_latency_s=lat)
+        _, m = fly_tracking(c, duration_s=10.0, effects=[PixelLatency(delay_s=0.06)])
+        out[lat] = (m, c)
+    m0, ma = out[0.0][0], out["auto"][0]
+    assert out["auto"][1].estimator.image_latency_s == pytest.approx(0.06, abs=0.006)
+    assert ma["visible"] > 0.95 and ma["err_mean_m"] < 0.25
+    assert m0["err_mean_m"] > 2 * ma["err_mean_m"]

@@ -661,13 +661,15 @@ def fly_flight(spec: FlightSpec, config: TransitionConfig, truth: bool = False):
 
 def transitions_from_log(log, steps=(1,), n_points: int = 4,
                          h_sources=("range", "coast"), rate_filter_tau_s: float = 0.0,
-                         level_camera: bool = True, smooth_window_s: float = 0.0
-                         ) -> dict[str, np.ndarray]:
+                         level_camera: bool = True, smooth_window_s: float = 0.0,
+                         image_latency_s="auto") -> dict[str, np.ndarray]:
     """Eq. 18's pairs from one log's measured columns
     (:func:`pinnvs.measured.advs_states_from_log`), with the pixels of the virtual level camera
     by default (``level_camera``): the state the NMPC hands its model, so that a model is
     trained on the state it is used on. ``smooth_window_s > 0``: pixels and rates from the
-    offline fit (:func:`pinnvs.measured.smooth_pixel_states`).
+    offline fit (:func:`pinnvs.measured.smooth_pixel_states`). ``image_latency_s``: the
+    camera's latency [s] for the level camera, ``"auto"`` estimated from the log itself
+    (:func:`pinnvs.measured.image_latency_from_log`, 0 where the flight rotated too little).
 
     A pair ``(eta[j], u[j], eta[j+s])`` is kept when every sample ``j .. j+s`` is valid and
     has its height from one of ``h_sources`` (default: the range sensor, read or coasted; the
@@ -679,6 +681,8 @@ def transitions_from_log(log, steps=(1,), n_points: int = 4,
     t, eta, u, valid, src = advs_states_from_log(log, return_h_source=True, n_points=n_points,
                                                  rate_filter_tau_s=rate_filter_tau_s,
                                                  level_camera=level_camera,
+                                                 image_latency_s=(image_latency_s if
+                                                                  level_camera else 0.0),
                                                  smooth_window_s=smooth_window_s or None)
     valid = valid & np.isin(src, list(h_sources))
     dt = float(log.meta["dt"])

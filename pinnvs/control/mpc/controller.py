@@ -52,13 +52,15 @@ from __future__ import annotations
 import math
 import time
 
+from collections import deque
+
 import mujoco
 import numpy as np
 
 from ...camera import level_camera_pixels
 from ...frames import R_BODY_CAM_NOMINAL
 from ...learn.base import DiscreteModel, NominalADVSModel
-from ...measured import ADVSStateEstimator
+from ...measured import LATENCY_GRID_S, ADVSStateEstimator, estimate_image_latency_s
 from ..base import Command, Controller, Observation
 from ..pid import ImagePID, thrust_attitude_from_acceleration
 from .ipopt import IpoptSolver
@@ -95,6 +97,11 @@ class NMPCController(Controller):
             (:class:`~pinnvs.measured.ADVSStateEstimator`; 0, the default, for the projected
             camera; noisier detected corners may want some).
         rate_hz: outer-loop rate [Hz]; the step ``T_s`` is its inverse.
+        image_latency_s: the camera's latency [s] (a frame is turned into the level camera
+            with the attitude at its capture time), or ``"auto"`` (default): estimated online
+            from the frames and the attitude estimates of the last ``latency_window_s``
+            (:func:`pinnvs.measured.estimate_image_latency_s`), refreshed every
+            ``latency_every_s``, 0 until the flight has rotated enough to tell.
     """
 
     name = "nmpc"
@@ -103,7 +110,8 @@ class NMPCController(Controller):
                  horizon=None, altitude_m: float = 4.0, h_des_m: float | None = None,
                  problem_kw: dict | None = None, tilt_max_rad: float = TILT_MAX_RAD,
                  derivatives: str = "auto", rate_hz: float = 50.0,
-                 rate_filter_tau_s: float = 0.0):
+                 rate_filter_tau_s: float = 0.0, image_latency_s="auto",
+                 latency_window_s: float = 3.0, latency_every_s: float = 0.5):
         self.model = model if model is not None else NominalADVSModel("paper")
         self.rate_hz = float(rate_hz)
         self.problem = MPCProblem(self.model, T_s=1.0 / self.rate_hz, N=N, **(problem_kw or {}))
@@ -122,15 +130,25 @@ class NMPCController(Controller):
         if not self.h_des_m > 0:
             raise ValueError(f"h_des_m [m] must be > 0, got {self.h_des_m!r}")
         self.tilt_max_rad = float(tilt_max_rad)
-        self.estimator = ADVSStateEstimator(self.model.layout.n_points,
-                                            params=self.problem.params, level_camera=True,
-                                            rate_filter_tau_s=rate_filter_tau_s)
+        self.latency_auto = image_latency_s == "auto"
+        self.estimator = ADVSStateEstimator(
+            self.model.layout.n_points, params=self.problem.params, level_camera=True,
+            rate_filter_tau_s=rate_filter_tau_s,
+            image_latency_s=0.0 if self.latency_auto else float(image_latency_s))
+        self._latency0 = self.estimator.image_latency_s
+        self._latency_n = max(3, int(round(latency_window_s * self.rate_hz)))
+        self._latency_every = max(1, int(round(latency_every_s * self.rate_hz)))
         self.pid = ImagePID(altitude_m=altitude_m, rate_hz=self.rate_hz)
         self.reset()
 
     # --- Controller interface --------------------------------------------------------------
     def reset(self) -> None:
         self.estimator.reset()
+        self.estimator.image_latency_s = self._latency0
+        self._ticks: deque = deque(maxlen=self._latency_n)    # (t, q_wb) per tick
+        self._frames: deque = deque(maxlen=self._latency_n)   # (stamp, uv (4, 2)) per frame
+        self.latency_estimates: list[tuple[float, float]] = []  # (t, latency_s)
+        self._n_ticks = 0
         self.pid.reset()
         if hasattr(self.solver, "reset"):
             self.solver.reset()
@@ -169,8 +187,34 @@ class NMPCController(Controller):
                     and np.all(u0 >= self.problem.u_lo - 1e-9)
                     and np.all(u0 <= self.problem.u_hi + 1e-9) and math.isfinite(plan.J))
 
+    def _update_latency(self, obs: Observation) -> None:
+        """Keep the recent frames and attitudes; every ``latency_every_s`` re-estimate the
+        camera's latency from them (``image_latency_s="auto"``)."""
+        self._n_ticks += 1
+        self._ticks.append((float(obs.t), np.asarray(obs.q_wb, dtype=float)))
+        if not self._frames or float(obs.image_t) > self._frames[-1][0]:
+            uv = np.asarray(obs.uv_px, dtype=float).reshape(-1, 2)[:4]
+            self._frames.append((float(obs.image_t),
+                                 uv if obs.visible else np.full((4, 2), np.nan)))
+        if self._n_ticks % self._latency_every or len(self._frames) < self._latency_n // 2:
+            return
+        t_k = np.array([t for t, _ in self._ticks])
+        q_k = np.array([q for _, q in self._ticks])
+        t_f = np.array([t for t, _ in self._frames])
+        keep = t_f >= t_k[0] + LATENCY_GRID_S[-1]     # attitudes exist for every candidate
+        if keep.sum() < 10:
+            return
+        uv_f = np.array([uv for _, uv in self._frames])[keep]
+        d, _ = estimate_image_latency_s(t_f[keep], uv_f, t_k, q_k, self.estimator.f_px,
+                                        self.estimator.R_body_cam)
+        if d is not None:
+            self.estimator.image_latency_s = d
+            self.latency_estimates.append((float(obs.t), d))
+
     def update(self, obs: Observation) -> Command:
         pid_cmd = self.pid.update(obs)      # always: its target filter stays current
+        if self.latency_auto:
+            self._update_latency(obs)
         eta = self.estimator.update(obs)
         R_wb = np.empty(9)
         mujoco.mju_quat2Mat(R_wb, np.asarray(obs.q_wb, dtype=float))
@@ -251,6 +295,8 @@ class NMPCController(Controller):
             "slack_max": float(np.nanmax(h["slack"])) if ok.any() else None,
             "solve_ms_median": float(np.median(ms)) if ms.size else None,
             "solve_ms_p99": float(np.percentile(ms, 99)) if ms.size else None,
+            "image_latency_s": float(self.estimator.image_latency_s),
+            "image_latency_estimates": len(self.latency_estimates),
         }}
 
     def history_arrays(self) -> dict[str, np.ndarray]:
