@@ -110,9 +110,9 @@ def bench_pinn(quick: bool):
     from pinnvs.learn.flow import PINN, PINNConfig
     from pinnvs.learn.synthetic import physics_set, transition_set
 
-    P = physics_set(400 if quick else 1000, seed=1, T_max_s=0.02)
+    P = physics_set(2000, seed=1, T_max_s=0.02)
     D = transition_set(40, 10, seed=2)
-    it = 20 if quick else 60
+    it = 150 if quick else 400      # a briefly trained one is not smooth enough for IPOPT
     return PINN(PINNConfig(hidden=(64, 64), max_iter=it, chunk=it)).fit(D, physics=P,
                                                                           progress=False)
 
@@ -163,15 +163,17 @@ def _replay(model, etas, etads, n_ipopt: int) -> dict:
                                           i.get("wall_s", np.nan)))
             out["rti"][name] = (t, c)
             J_rti[name] = np.array(J)
-    t_ip, c_ip, J_ip, warm = [], [], [], None
+    t_ip, c_ip, J_ip, warm, status = [], [], [], None, []
     for e, ed in zip(etas[:n_ipopt], etads[:n_ipopt]):
         t0, c0 = time.perf_counter(), time.process_time()
         plan = ip.solve(e, ed, warm=None if warm is None else warm.shifted())
         t_ip.append(time.perf_counter() - t0)
         c_ip.append(time.process_time() - c0)
         J_ip.append(plan.J)
+        status.append(plan.success)
         warm = plan
     out["ipopt"] = (t_ip, c_ip)
+    out["ipopt_converged"] = int(sum(status))
     out["gap"] = {k: (v[:n_ipopt] - np.array(J_ip)) / np.array(J_ip) for k, v in J_rti.items()}
     return out
 
@@ -187,7 +189,7 @@ def _print_pair(title: str, r: dict) -> None:
             print(f"   {name + ', ' + clock:44s} {a[0]:10.3f} {a[1]:9.3f} {a[2]:9.3f} "
                   f"{len(tc[k]):6d}")
         print(f"   {'IPOPT to convergence, ' + clock:44s} {b[0]:10.1f} {b[1]:9.1f} {b[2]:9.1f} "
-              f"{len(r['ipopt'][k]):6d}")
+              f"{len(r['ipopt'][k]):6d}   ({r['ipopt_converged']} converged)")
         for name, tc in r["rti"].items():
             a = _stats(tc[k])
             print(f"   ratio IPOPT / {name} ({clock}): median {b[0] / a[0]:.0f}x, p99 "
@@ -212,14 +214,16 @@ def _print_pair(title: str, r: dict) -> None:
 def _build_costs(quick: bool) -> None:
     """Build time of each learned model kind's derivatives (a fresh, newly trained model)."""
     from pinnvs.control.mpc.codegen import StageDerivatives
-    from pinnvs.learn.flow import DataDrivenNet, PINNConfig
+    from pinnvs.learn.flow import PINN, DataDrivenNet, PINNConfig
     from pinnvs.learn.gp import GPConfig, GPModel
     from pinnvs.learn.knode import KNODE, KNODEConfig
-    from pinnvs.learn.synthetic import transition_set
+    from pinnvs.learn.synthetic import physics_set, transition_set
 
     D = transition_set(40, 10, seed=3)
+    P = physics_set(400, seed=4, T_max_s=0.02)
     it = 10
-    makers = {"PINN 64-64": lambda: bench_pinn(True),
+    makers = {"PINN 64-64": lambda: PINN(PINNConfig(hidden=(64, 64), max_iter=it, chunk=it,
+                                                     seed=1)).fit(D, physics=P, progress=False),
               "data-driven 64-64": lambda: DataDrivenNet(PINNConfig(
                   hidden=(64, 64), max_iter=it, chunk=it, seed=1)).fit(D, progress=False),
               "KNODE 64-64": lambda: KNODE(KNODEConfig(hidden=(64, 64), max_iter=it, chunk=it,
@@ -254,7 +258,7 @@ def main() -> None:
     _print_pair(f"same {len(etas)} states, nominal model (paper), N = 25, one core",
                 _replay(NominalADVSModel("paper"), etas, etads, n_ipopt))
     _print_pair("same states, PINN 31-64-64-24 tanh (trained briefly), N = 25, one core",
-                _replay(bench_pinn(quick), etas, etads, max(5, n_ipopt // 3)))
+                _replay(bench_pinn(quick), etas, etads, 3 if quick else 10))
     _build_costs(quick)
     base = _baselines(dur)
     for name, b in base.items():
