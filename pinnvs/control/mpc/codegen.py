@@ -325,8 +325,9 @@ class _FlowNetKernel:
             raise ValueError(f"a flow net takes 1 + {nx} + {nu} inputs and gives {nx}, got "
                              f"{self.mlp.n_in} -> {self.mlp.n_out}")
         self.sc = np.concatenate([[1.0 / float(model.T_scale)], model.in_eta.offset,
-                                  model.in_eta.scale, model.in_u.offset, model.in_u.scale,
-                                  model.out.offset, model.out.scale]).astype(float)
+                                  1.0 / model.in_eta.scale, model.in_u.offset,
+                                  1.0 / model.in_u.scale, model.out.offset,
+                                  model.out.scale]).astype(float)
         self.lib, self.dgemm, self.T, self.nx, self.nu = lib, dgemm, float(T_s), nx, nu
         m = self.mlp
         self._p = (m.sizes.ctypes.data, m.W1J.ctypes.data, self.sc.ctypes.data)

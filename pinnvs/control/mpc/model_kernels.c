@@ -160,7 +160,7 @@ void pinnvs_mlp_fj(int L, const int *sizes, const double *const *Ws, const doubl
 }
 
 /* The PINN / data-driven flow map at B = N stages: F (N, nx), J (N, nx, nx + nu).
- * sc: [1/T_scale] then m_eta, s_eta (nx each), m_u, s_u (nu each), c, s (nx each).
+ * sc: [1/T_scale] then m_eta, 1/s_eta (nx each), m_u, 1/s_u (nu each), c, s (nx each).
  * W1J (sizes[1], njp): W_1's columns of eta and u, zero-padded to njp >= nx + nu.
  * work: pinnvs_mlp_work_size(...) + N (1 + nx + nu) + N nx njp doubles. */
 void pinnvs_flownet_fj(int L, const int *sizes, const double *const *Ws,
@@ -169,14 +169,14 @@ void pinnvs_flownet_fj(int L, const int *sizes, const double *const *Ws,
                        double *F, double *J, double *work, dgemm_f dgemm)
 {
     const int n_in = 1 + nx + nu, nz = nx + nu;
-    const double inv_Ts = sc[0], *m_eta = sc + 1, *s_eta = m_eta + nx, *m_u = s_eta + nx;
-    const double *s_u = m_u + nu, *c_out = s_u + nu, *s_out = c_out + nx;
+    const double inv_Ts = sc[0], *m_eta = sc + 1, *is_eta = m_eta + nx, *m_u = is_eta + nx;
+    const double *is_u = m_u + nu, *c_out = is_u + nu, *s_out = c_out + nx;
     double *Z = work, *G = Z + (long)N * n_in, *mw = G + (long)N * nx * njp;
     for (int b = 0; b < N; ++b) {
         double *z = Z + (long)b * n_in;
         z[0] = T * inv_Ts;
-        for (int k = 0; k < nx; ++k) z[1 + k] = (eta[(long)b * nx + k] - m_eta[k]) / s_eta[k];
-        for (int k = 0; k < nu; ++k) z[1 + nx + k] = (u[(long)b * nu + k] - m_u[k]) / s_u[k];
+        for (int k = 0; k < nx; ++k) z[1 + k] = (eta[(long)b * nx + k] - m_eta[k]) * is_eta[k];
+        for (int k = 0; k < nu; ++k) z[1 + nx + k] = (u[(long)b * nu + k] - m_u[k]) * is_u[k];
     }
     pinnvs_mlp_fj(L, sizes, Ws, bs, N, Z, 1, nz, W1J, njp, F, G, mw, dgemm);
     for (int b = 0; b < N; ++b) {
@@ -187,8 +187,8 @@ void pinnvs_flownet_fj(int L, const int *sizes, const double *const *Ws,
             const double ts = T * s_out[r];
             const double *g = G + ((long)b * nx + r) * njp;
             double *j = J + ((long)b * nx + r) * nz;
-            for (int k = 0; k < nx; ++k) j[k] = ts * g[k] / s_eta[k];
-            for (int k = 0; k < nu; ++k) j[nx + k] = ts * g[nx + k] / s_u[k];
+            for (int k = 0; k < nx; ++k) j[k] = ts * g[k] * is_eta[k];
+            for (int k = 0; k < nu; ++k) j[nx + k] = ts * g[nx + k] * is_u[k];
             j[r] += 1.0;
         }
     }
