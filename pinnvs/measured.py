@@ -78,6 +78,7 @@ from one row to the next). This is the input of :func:`pinnvs.augmented.advs_der
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
@@ -514,22 +515,33 @@ def estimate_image_latency_s(frame_t: np.ndarray, uv_px: np.ndarray, t_ticks: np
     costs = np.full(len(grid_s), np.nan)
     if ok3.sum() < 5:
         return None, costs
-    for i, d in enumerate(grid_s):
-        R = quat_to_rotmat(attitude_at(t_ticks, q_ticks, frame_t - d))
-        lv = level_pixels_batch(uv, R, f_px, R_body_cam).reshape(len(uv), -1)
-        d2 = lv[2:] - 2.0 * lv[1:-1] + lv[:-2]
-        costs[i] = float(np.nanmean(d2[ok3[1:-1]] ** 2))
-        if band:
-            d1 = lv[1:] - lv[:-1]
-            k = np.ones(band) / band
-            hp = d1 - np.apply_along_axis(lambda c: np.convolve(c, k, mode="same"), 0, d1)
-            costs[i] = float(np.nanmean(hp[ok3[1:]] ** 2))
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)     # (a column never seen: its mean)
+        costs = _latency_costs(frame_t, uv, t_ticks, q_ticks, f_px, R_body_cam, grid_s,
+                               ok3, band)
     if not np.all(np.isfinite(costs)):
         return None, costs
     best = int(np.argmin(costs))
     if costs.max() < 1e-12 or costs[best] > (1.0 - min_gain) * costs.max():
         return None, costs                      # (no rotation seen: nothing to tell by)
     return float(grid_s[best]), costs
+
+
+def _latency_costs(frame_t, uv, t_ticks, q_ticks, f_px, R_body_cam, grid_s, ok3, band):
+    """The criterion of :func:`estimate_image_latency_s` at every latency of ``grid_s``."""
+    costs = np.full(len(grid_s), np.nan)
+    for i, d in enumerate(grid_s):
+        R = quat_to_rotmat(attitude_at(t_ticks, q_ticks, frame_t - d))
+        lv = level_pixels_batch(uv, R, f_px, R_body_cam).reshape(len(uv), -1)
+        if band:
+            d1 = lv[1:] - lv[:-1]
+            k = np.ones(band) / band
+            hp = d1 - np.apply_along_axis(lambda c: np.convolve(c, k, mode="same"), 0, d1)
+            costs[i] = float(np.nanmean(hp[ok3[1:]] ** 2))
+        else:
+            d2 = lv[2:] - 2.0 * lv[1:-1] + lv[:-2]
+            costs[i] = float(np.nanmean(d2[ok3[1:-1]] ** 2))
+    return costs
 
 
 def image_latency_from_log(log, f_px: float | None = None, **kwargs):
