@@ -101,7 +101,8 @@ class NMPCController(Controller):
             with the attitude at its capture time), or ``"auto"`` (default): estimated online
             from the frames and the attitude estimates of the last ``latency_window_s``
             (:func:`pinnvs.measured.estimate_image_latency_s`), refreshed every
-            ``latency_every_s``, 0 until the flight has rotated enough to tell.
+            ``latency_every_s`` once ``latency_min_s`` of frames exist, 0 until the flight
+            has rotated enough to tell.
     """
 
     name = "nmpc"
@@ -111,7 +112,8 @@ class NMPCController(Controller):
                  problem_kw: dict | None = None, tilt_max_rad: float = TILT_MAX_RAD,
                  derivatives: str = "auto", rate_hz: float = 50.0,
                  rate_filter_tau_s: float = 0.0, image_latency_s="auto",
-                 latency_window_s: float = 3.0, latency_every_s: float = 0.5):
+                 latency_window_s: float = 3.0, latency_every_s: float = 0.25,
+                 latency_min_s: float = 0.5):
         self.model = model if model is not None else NominalADVSModel("paper")
         self.rate_hz = float(rate_hz)
         self.problem = MPCProblem(self.model, T_s=1.0 / self.rate_hz, N=N, **(problem_kw or {}))
@@ -138,6 +140,7 @@ class NMPCController(Controller):
         self._latency0 = self.estimator.image_latency_s
         self._latency_n = max(3, int(round(latency_window_s * self.rate_hz)))
         self._latency_every = max(1, int(round(latency_every_s * self.rate_hz)))
+        self._latency_min = max(10, int(round(latency_min_s * self.rate_hz)))
         self.pid = ImagePID(altitude_m=altitude_m, rate_hz=self.rate_hz)
         self.reset()
 
@@ -196,13 +199,13 @@ class NMPCController(Controller):
             uv = np.asarray(obs.uv_px, dtype=float).reshape(-1, 2)[:4]
             self._frames.append((float(obs.image_t),
                                  uv if obs.visible else np.full((4, 2), np.nan)))
-        if self._n_ticks % self._latency_every or len(self._frames) < self._latency_n // 2:
+        if self._n_ticks % self._latency_every or len(self._frames) < self._latency_min:
             return
         t_k = np.array([t for t, _ in self._ticks])
         q_k = np.array([q for _, q in self._ticks])
         t_f = np.array([t for t, _ in self._frames])
         keep = t_f >= t_k[0] + LATENCY_GRID_S[-1]     # attitudes exist for every candidate
-        if keep.sum() < 10:
+        if keep.sum() < self._latency_min // 2:
             return
         uv_f = np.array([uv for _, uv in self._frames])[keep]
         d, _ = estimate_image_latency_s(t_f[keep], uv_f, t_k, q_k, self.estimator.f_px,
