@@ -1,8 +1,9 @@
 """Training speed: the PINN against KNODE, each to the same held-out loss (issue target, Table III).
 
 Both train at ``N_p + N_r = 4000`` and skewness ``epsilon = 1`` (``N_p = N_r = 2000``; KNODE
-sees only the 2000 rows of D), by the same full-batch L-BFGS (strong Wolfe), float64, one
-thread, the same 2 x 64 tanh network, side by side in one run. The held-out loss is the open-loop
+sees only the 2000 rows of D), by the same full-batch L-BFGS (strong Wolfe), in the PINN's default precision (float32; KNODE
+too, so the ratio measures the models, not the precision), one thread, each with its default
+network (PINN 2 x 96, KNODE 2 x 64), side by side in one run. The held-out loss is the open-loop
 pixel RMS error at :data:`HORIZON_S` on the held-out flights
 (:func:`pinnvs.learn.scoring.heldout_metric`; the one-step loss is dominated by the noise of
 the measured rates). Each model trains until its held-out loss has not improved by 1 % for
@@ -73,14 +74,15 @@ def run(P, D, H, target_of_nominal: float = TARGET_OF_NOMINAL, max_iter: int = M
     out = {"nominal_heldout": nominal, "target_fixed": target_of_nominal * nominal}
     makers = {"PINN": (lambda it: PINN(PINNConfig(max_iter=it, chunk=10, patience=PATIENCE)),
                        dict(physics=P)),
-              "KNODE": (lambda it: KNODE(KNODEConfig(max_iter=it, chunk=10,
-                                                     patience=PATIENCE)), {})}
+              "KNODE": (lambda it: KNODE(KNODEConfig(max_iter=it, chunk=10, patience=PATIENCE,
+                                                     dtype=PINNConfig().dtype)), {})}
     for name, (make, kw) in makers.items():
         make(2).fit(D, progress=False, **kw)                   # warm-up: imports, caches
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         model = make(max_iter).fit(D, heldout=metric, progress=progress, **kw)
         h = model.history
-        out[name] = {"seconds": time.perf_counter() - t0, "iterations": h.iteration[-1],
+        out[name] = {"seconds": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+                     "iterations": h.iteration[-1],
                      "t": np.asarray(h.seconds), "heldout": np.asarray(h.heldout),
                      "best": float(np.min(h.heldout)), "stopped": h.stopped, "model": model}
     # the tightest held-out loss both reach (10 % above the worse of their best)
@@ -101,8 +103,9 @@ def main() -> None:
           f"nominal model {r['nominal_heldout']:.1f} px")
     for name in ("PINN", "KNODE"):
         m = r[name]
-        print(f"   {name:5s}: converged in {m['seconds']:6.1f} s, {m['iterations']:5d} L-BFGS "
-              f"iterations, best held-out {m['best']:.1f} px ({m['stopped']})")
+        print(f"   {name:5s}: converged in {m['seconds']:6.1f} s wall ({m['cpu_s']:6.1f} s CPU), "
+              f"{m['iterations']:5d} L-BFGS iterations, best held-out {m['best']:.1f} px "
+              f"({m['stopped']}); {m['model'].config.dtype}, hidden {m['model'].config.hidden}")
     for key, what in (("target_fixed", f"{TARGET_OF_NOMINAL:g} x nominal"),
                       ("target_common", "1.1 x the worse model's best")):
         tp, tk = r["PINN"]["time_to_" + key], r["KNODE"]["time_to_" + key]

@@ -18,7 +18,7 @@ from .knode import KNODE, KNODEConfig
 from .scoring import heldout_metric, open_loop_errors
 
 __all__ = ["TABLE_III_PAPER", "table_iii_claims", "fit_all", "heldout_errors",
-           "training_time_sweep", "residual_forms"]
+           "training_time_sweep", "residual_forms", "previous_settings", "jacobian_errors"]
 
 #: Table III of the paper: training time [s] against the skewness epsilon (Intel Iris Xe GPU)
 TABLE_III_PAPER = {
@@ -174,3 +174,33 @@ def residual_forms(P, eta, u, T_grid, config: PINNConfig | None = None,
         out[k] = np.asarray(out[k])
     out["models"] = {"flow": flow, "printed": printed}
     return out
+
+
+def previous_settings():
+    """The PINN's settings before the fixes of chapter 6 (the first build's defaults), to
+    measure what each fix did: ``(PhysicsConfig, PINNConfig)``.
+
+    P: the envelope without its wide tails (roll/pitch rates <= 1 rad/s, moments <= 0.3 N m,
+    yaw rate <= 0.3 rad/s, every point drawn evenly), ``T`` uniform on (0, 0.1 s]. The PINN:
+    float64, 2000 iterations, both losses scaled by P's rate spread, data weight 1.
+    """
+    from .data import Envelope, PhysicsConfig, default_physics_config
+
+    env = Envelope(rate_rp_max_radps=1.0, rate_yaw_max_radps=0.3, moment_xy_max_Nm=0.3,
+                   core_fraction=0.0, core_scale=1.0)
+    P = default_physics_config(envelope=env, T_max_s=0.1)
+    return P, PINNConfig(dtype="float64", max_iter=2000, data_scale="rate", loss_scale="P",
+                         data_weight=1.0)
+
+
+def jacobian_errors(models: dict, eta, u, T: float = 0.02):
+    """:func:`~pinnvs.learn.scoring.input_jacobian_errors` of each model against the nominal
+    one, at ``(eta, u)`` and step ``T`` [s]: a DataFrame, one row a model, one column an
+    input (relative error [-])."""
+    import pandas as pd
+
+    from .scoring import input_jacobian_errors
+
+    nominal = NominalADVSModel()
+    return pd.DataFrame([{"model": name, **input_jacobian_errors(m, nominal, eta, u, T)}
+                         for name, m in models.items()])

@@ -88,12 +88,11 @@ def skewed_sizes(total: int = 4000, epsilon: float = 1.0) -> tuple[int, int]:
 class Envelope:
     """The operating envelope of the tracking and landing tasks, where P's points lie (uniform).
 
-    Chosen to cover, with margin, what our PID flights of D reach (measured on tracking and
-    landing flights of both presets at 0.5-1.5 m/s: tilt up to 0.21 rad, roll/pitch rates
-    0.44 rad/s at the 99th percentile and 1.3 rad/s at most, yaw rate 0.1 rad/s, climb rate
+    Chosen to cover what our PID flights of D reach (measured on tracking and landing flights
+    of both presets at 0.5-1.5 m/s: tilt up to 0.21 rad, yaw rate 0.1 rad/s, climb rate
     0.24 m/s tracking and 0.5 m/s landing, horizontal speed up to 1.7 m/s, ``u_z`` 11.8-15.5 N,
-    horizontal force 3.4 N, roll/pitch moments 0.13 N m at the 99th percentile and 0.75 N m
-    at most, yaw moment 0.055 N m at most).
+    horizontal force 3.4 N, yaw moment 0.055 N m at most; roll/pitch rates and moments: see
+    below).
 
     Attributes:
         h_m: camera height above the marker plane [m]: 0.5-6 m (the tracking task flies at
@@ -106,21 +105,33 @@ class Envelope:
         u_xy_max_N: horizontal auxiliary force magnitude [N].
         moment_xy_max_Nm, moment_z_max_Nm: |roll, pitch moment|, |yaw moment| [N m].
         image_margin_px: every corner at least this far inside the image edge [px].
+        core_fraction, core_scale: the motion (velocities, rates, inputs off hover) of a
+            share ``core_fraction`` of the points is drawn from the envelope shrunk by
+            ``core_scale`` (a core where most flying happens, drawn densely); the rest from
+            the whole envelope.
+
+    The roll/pitch rates (2.5 rad/s) and moments (1.2 N m) reach the tails of D: a real
+    flight whose camera's focal length is well below the nominal one makes the image PID
+    oscillate (body rates to 4 rad/s, moments to 2 N m at the 99th percentile of such a
+    flight), and a held-out flight does. The first build stopped at 1 rad/s and 0.3 N m, and
+    its PINN extrapolated there. Wider still (5 rad/s, 2.5 N m) the 2 x 96 network's fit of
+    the attitude rates got coarser and its open-loop predictions worse (measured in
+    chapter 6's settings).
     """
 
     h_m: tuple[float, float] = (0.5, 6.0)
     tilt_max_rad: float = 0.3
     v_xy_max_mps: float = 2.0
     v_z_max_mps: float = 1.0
-    rate_rp_max_radps: float = 1.0
+    rate_rp_max_radps: float = 2.5
     rate_yaw_max_radps: float = 0.3
     thrust_frac: float = 0.25
     u_xy_max_N: float = 4.5
-    moment_xy_max_Nm: float = 0.3
+    moment_xy_max_Nm: float = 1.2
     moment_z_max_Nm: float = 0.05
     image_margin_px: float = 2.0
-    core_fraction: float = 0.0
-    core_scale: float = 1.0
+    core_fraction: float = 0.5
+    core_scale: float = 0.25
 
     def __post_init__(self):
         lo, hi = self.h_m
@@ -206,7 +217,8 @@ class PhysicsConfig:
     Attributes:
         n_points: image points n (4: the marker's corners).
         N_p: points (> 0).
-        T_max_s: ``T`` is uniform on ``(0, T_max]`` [s] (> 0).
+        T_max_s: ``T`` is uniform on ``(0, T_max]`` [s] (> 0); 20 ms, the step the NMPC and
+            D use (the first build's 0.1 s spent the network on steps nothing uses).
         model: the nominal physics, ``"paper"`` (Eq. 10) or ``"full"``.
         paper_f_p: add the paper's ``f_p ~ N(0, f_p_sigma^2)`` per point and component.
         f_p_sigma: its standard deviation (1: the paper's N(0, 1); units of each component's
@@ -218,7 +230,7 @@ class PhysicsConfig:
 
     n_points: int = 4
     N_p: int = 4000
-    T_max_s: float = 0.1
+    T_max_s: float = 0.02
     model: str = "paper"
     paper_f_p: bool = False
     f_p_sigma: float = 1.0

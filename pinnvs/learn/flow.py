@@ -36,6 +36,7 @@ from functools import lru_cache
 import numpy as np
 
 from ..augmented import advs_derivative
+from .base import NominalADVSModel
 from ..symbolic import backend_of
 from .learned import LearnedModel, check_physics_set, check_transition_set, data_hash
 from .scoring import heldout_metric
@@ -55,27 +56,40 @@ class PINNConfig(TrainingSettings):
     """Architecture and every training setting of the PINN (and the data-driven net).
 
     The training settings (``max_iter``, ``chunk``, ``dtype``, ``seed``, ``patience``, ...) are
-    :class:`~pinnvs.learn.train.TrainingSettings`'s; the PINN's own:
+    :class:`~pinnvs.learn.train.TrainingSettings`'s (the PINN's defaults: 2000 iterations in
+    float32, about twice as fast an iteration as float64; about 50 s of one core at
+    N_p = N_r = 2000); the PINN's own:
 
     Attributes:
         hidden: widths of the tanh hidden layers.
         residual: ``"flow"`` (``dPhi/dT = f(Phi)``, the default) or ``"printed"`` (Eq. 16 as
             printed, ``f`` at the initial state).
-        physics_weight, data_weight: weights of ``E_p`` and ``E_r`` in the training loss.
+        physics_weight, data_weight: weights of ``E_p`` and ``E_r`` in the training loss
+            (default 1 and 0.02: D is flown in closed loop by a PID, so its inputs follow its
+            states and a large data weight teaches input effects the physics does not have;
+            the NMPC steers by ``B = dPhi/du``, which P, whose inputs are drawn independently,
+            then sets. The paper's ``E_p + E_r`` is weights 1 and 1).
         use_physics: False for the data-driven net of [24] (no physics loss, no nominal model).
         data_scale: the per-component scale of the data residual (:meth:`PINN._data_scale`):
             ``"rate"`` (the output rate scale) or ``"residual"`` (the nominal model's
             one-step residual on D: its noise and unmodelled effects).
+        loss_scale: the per-component scale of the physics residual (:meth:`PINN._loss_scale`):
+            ``"P"`` (the nominal rates' spread over P) or ``"D"`` (over D's rows).
     """
 
-    hidden: tuple = (64, 64)
+    max_iter: int = 2000
+    dtype: str = "float32"
+    hidden: tuple = (96, 96)
     residual: str = "flow"
     physics_weight: float = 1.0
-    data_weight: float = 1.0
+    data_weight: float = 0.02
     use_physics: bool = True
-    data_scale: str = "rate"
+    data_scale: str = "residual"
+    loss_scale: str = "D"
 
     def __post_init__(self):
+        if self.loss_scale not in ("P", "D"):
+            raise ValueError(f"loss_scale must be 'P' or 'D', got {self.loss_scale!r}")
         if self.data_scale not in DATA_SCALES:
             raise ValueError(f"data_scale must be one of {DATA_SCALES}, got {self.data_scale!r}")
         if self.residual not in RESIDUALS:
@@ -123,7 +137,7 @@ class _FlowNet(LearnedModel):
         self._torch_layers = {}
         self.in_eta = self.in_u = self.out = None
         self.T_scale = 1.0
-        self.data_scale = None
+        self.data_scale = self.loss_scale = None
 
     # --- the model, once, on the backend shim --------------------------------------------------
     def features(self, T, eta, u):
@@ -196,7 +210,24 @@ class _FlowNet(LearnedModel):
         else:
             rate = (np.asarray(D.eta_next) - np.asarray(D.eta)) / np.asarray(D.T_s)[:, None]
         self.out = Affine.fit(rate, floor=self.config.rate_floor)
+        self.loss_scale = self._loss_scale(P, D)
         self.data_scale = None if D is None else self._data_scale(D)
+
+    def _loss_scale(self, P, D) -> np.ndarray:
+        """Per-component scale [state/s] of the physics residual (Eq. 16's terms).
+
+        ``loss_scale="P"``: the output rate scale ``s``, the spread of the nominal rates over
+        P. ``"D"``: the spread of the nominal rates ``f_N(eta_j, u_j)`` at the rows of D, where
+        the model is used (floored at 1 % of P's): P spans the envelope evenly, so its climb
+        rates and vertical accelerations spread several times wider than the flights', and a
+        vertical error that matters in flight is cheap against P's scale. Without D (a
+        physics-only PINN), P's.
+        """
+        if self.config.loss_scale == "P" or D is None or not self.config.use_physics:
+            return self.out.scale
+        f = _rate_of(NominalADVSModel(n_points=self.layout.n_points), np.asarray(D.eta, float),
+                     np.asarray(D.u, float))
+        return np.maximum(f.std(axis=0), 0.01 * self.out.scale)
 
     def _data_scale(self, D) -> np.ndarray:
         """Per-component scale of the data residual ``(Phi - y) / T`` [state/s] (Eq. 18's terms).
@@ -210,14 +241,13 @@ class _FlowNet(LearnedModel):
         data-driven net has no nominal model and always uses ``s``.
         """
         if self.config.data_scale == "rate" or not self.config.use_physics:
-            return self.out.scale
-        from .base import NominalADVSModel
+            return self.loss_scale
         from .scoring import predict_transitions
 
         nominal = NominalADVSModel(n_points=self.layout.n_points)
         res = (predict_transitions(nominal, D) - np.asarray(D.eta_next)) \
             / np.asarray(D.T_s)[:, None]
-        return np.maximum(np.sqrt(np.mean(res ** 2, axis=0)), self.out.scale)
+        return np.maximum(np.sqrt(np.mean(res ** 2, axis=0)), self.loss_scale)
 
     def fit(self, data=None, physics=None, heldout=None, target_heldout=None,
             progress: bool = True):
@@ -274,7 +304,7 @@ class _FlowNet(LearnedModel):
         import torch
 
         cfg = self.config
-        inv_s = torch.as_tensor(1.0 / self.out.scale, dtype=dtype)
+        inv_s = torch.as_tensor(1.0 / self.loss_scale, dtype=dtype)
         inv_sD = None if D is None else torch.as_tensor(1.0 / self.data_scale, dtype=dtype)
         tens = lambda a: torch.tensor(np.asarray(a, dtype=float), dtype=dtype)  # noqa: E731
         if D is not None:
@@ -352,7 +382,8 @@ class DataDrivenNet(_FlowNet):
     def __init__(self, config: PINNConfig | None = None, n_points: int = 4):
         from dataclasses import replace
 
-        super().__init__(replace(config or PINNConfig(), use_physics=False), n_points)
+        super().__init__(replace(config or PINNConfig(), use_physics=False, data_weight=1.0),
+                         n_points)
 
 
 # --- the physics the loss enforces: one nominal model a group of P ---------------------------
