@@ -257,7 +257,7 @@ def main() -> None:
 
     _print_pair(f"same {len(etas)} states, nominal model (paper), N = 25, one core",
                 _replay(NominalADVSModel("paper"), etas, etads, n_ipopt))
-    _print_pair("same states, PINN 31-64-64-24 tanh (trained briefly), N = 25, one core",
+    _print_pair("same states, PINN 31-64-64-24 tanh (bench_pinn), N = 25, one core",
                 _replay(bench_pinn(quick), etas, etads, 3 if quick else 10))
     _build_costs(quick)
     base = _baselines(dur)

@@ -321,12 +321,14 @@ int pinnvs_rti_qp(const rti_args *a)
         const double *d_x = a->F + (long)i * nx, *xb1 = a->Xbar + (long)(i + 1) * nx;
         double *ci = c + (long)i * nx, *ci1 = ci + nx;
         for (int r = 0; r < nx; ++r) {
-            const double *ar = Ai + (long)r * ldj;
-            double s = d_x[r] - xb1[r];
-            for (int k = 0; k < nx; ++k) s += ar[k] * ci[k];
-            ci1[r] = s;
+            ci1[r] = d_x[r] - xb1[r];
             Wx[i * nx + r] = a->wx[i] * a->Q[r];
             qx[i * nx + r] = Wx[i * nx + r] * (xb1[r] - a->eta_d[r]);
+        }
+        if (i > 0) {      /* c_{i+1} = A_i c_i + d_i (a row-major A is BLAS's A'; c_0 = 0) */
+            const double one = 1.0;
+            const int inc = 1;
+            a->dgemv("T", &nx, &nx, &one, Ai, &ldj, ci, &inc, &one, ci1, &inc);
         }
         double *Pi = P + (long)i * nx * nV, *Pi1 = Pi + (long)nx * nV;
         const int col = blocked ? a->blk[i] * nu : i * nu;   /* this stage's input columns */
@@ -478,13 +480,12 @@ int pinnvs_rti_qp(const rti_args *a)
     memcpy(a->X, a->Xbar, sizeof(double) * nx);
     for (int i = 1; i <= N; ++i) {
         const double *Pi = P + (long)i * nx * nV;
-        const int w = blocked ? (a->blk[i - 1] + 1) * nu : i * nu;
-        for (int r = 0; r < nx; ++r) {
-            const double *pr = Pi + (long)r * nV;
-            double s = 0.0;
-            for (int k = 0; k < w; ++k) s += pr[k] * dU[k];
-            a->X[(long)i * nx + r] = a->Xbar[(long)i * nx + r] + c[(long)i * nx + r] + s;
-        }
+        int w = blocked ? (a->blk[i - 1] + 1) * nu : i * nu;
+        double *xi = a->X + (long)i * nx;
+        for (int r = 0; r < nx; ++r) xi[r] = a->Xbar[(long)i * nx + r] + c[(long)i * nx + r];
+        const double one = 1.0;
+        const int inc = 1;
+        a->dgemv("T", &w, &nx, &one, Pi, &nV, dU, &inc, &one, xi, &inc);   /* += P_i dU */
     }
     /* 6. Eq. 20 plus the slack penalty at the new plan, and the largest slack */
     double J = 0.0, smax = 0.0;
