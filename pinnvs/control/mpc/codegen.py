@@ -28,9 +28,15 @@
   overrides :meth:`~pinnvs.learn.base.DiscreteModel.linearize`, else ``"compiled"`` when a
   C compiler builds the graph, else ``"casadi"``.
 
-Either is mapped over the ``N`` stages inside CasADi (one call from Python per control step)
-and called through ``Function.buffer()`` on NumPy memory (no array conversion: the notes
-measured ~50 ns an element for a conversion).
+The compiled and CasADi graphs are mapped over the ``N`` stages inside CasADi (one call from
+Python per control step) and called through ``Function.buffer()`` on NumPy memory (no array
+conversion: the notes measured ~50 ns an element for a conversion).
+
+Why the kernels: a learned model's weights baked into a CasADi graph make every trained model a
+new C source to compile, and a large one: KNODE's RK4 of the nominal field plus a 64-64 network
+generated 49 MB of C that ``gcc -O2`` had not finished after 25 min (on a loaded machine), a GP
+model with 300 inducing points took 410 s; with the weights as data a new model costs well
+under a second (``python -m benchmarks bench_mpc`` prints it per kind).
 """
 from __future__ import annotations
 
