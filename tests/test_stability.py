@@ -141,3 +141,39 @@ def test_loop_kappa_where_the_chapter_says(loop):
     lower = (loop.D[k] - loop.tau1[k]) / loop.W[k]
     assert np.all(kap[same] >= lower[same] - 1e-6)
     assert np.all(lower[same] > 0)                      # the tail condition theta < 1
+
+
+# --- the converged Gauss-Newton SQP against IPOPT (the 20 ms and learned-model checks) -------
+@pytest.mark.parametrize("T_s, N", [(0.1, 6), (0.02, 30)])
+def test_converged_sqp_reaches_ipopts_optimum(T_s, N):
+    """Two different solvers of the same problem: IPOPT (exact Hessian, interior point) and
+    the RTI's Gauss-Newton step with a line search, iterated; same optimum, from a cold
+    start and from a warm one."""
+    P = S.stability_problem(T_s=T_s, N=N)
+    ipopt = IpoptSolver(P, tol=1e-10, options={"mu_init": 1e-3})
+    sqp = S.ConvergedSQP(P)
+    for off, h, v in (((60.0, -30.0), 4.5, (0.4, -0.2, 0.1)), ((-110.0, 70.0), 6.0, (1.0, 0.5, -0.3))):
+        eta0 = S.initial_state(P.layout, off, h, v)
+        eta_d = S.static_target(P, eta0, 4.0)
+        a, b = ipopt.solve(eta0, eta_d, N=N), sqp.solve(eta0, eta_d, N=N)
+        assert a.success and b.success
+        assert b.J == pytest.approx(a.J, rel=1e-7)
+        assert np.max(np.abs(b.U - a.U) / (P.u_hi - P.u_lo)) < 1e-3
+        assert b.J == pytest.approx(P.cost(b.X, b.U, eta_d), rel=1e-12)   # a true rollout
+        assert np.allclose(b.X, P.rollout(eta0, b.U))
+        warm = sqp.solve(b.X[1], eta_d, N=N, warm=b.shifted())
+        cold = ipopt.solve(b.X[1], eta_d, N=N)
+        assert warm.success and warm.J == pytest.approx(cold.J, rel=1e-7)
+
+
+def test_converged_sqp_reports_a_model_returning_nan():
+    from pinnvs.learn.base import NominalADVSModel
+
+    class NaNModel(NominalADVSModel):
+        def step(self, eta, u, T):
+            return super().step(eta, u, T) * float("nan")
+
+    P = S.stability_problem(model=NaNModel("paper", rk4_steps_per_s=50.0), N=4)
+    eta0 = S.initial_state(P.layout, (10.0, 5.0), 4.2)
+    plan = S.ConvergedSQP(P, derivatives="casadi").solve(eta0, S.static_target(P, eta0, 4.0))
+    assert not plan.success and np.isnan(plan.J)

@@ -253,9 +253,10 @@ class ConvergedSQP:
     (``solve(eta0, eta_d, N, warm) -> Plan``), for the checks where IPOPT's exact Hessian is
     too slow (the 20 ms step's five times as many solves, learned models).
 
-    Each iteration linearises at the current plan; after it the inputs are rolled out through
-    the model (the plan returned is a true rollout, so ``J`` is Eq. 20 of a feasible plan).
-    Stops when ``J`` changes by less than ``tol`` (relative) and the inputs by less than
+    Each iteration linearises at the current plan and takes the Gauss-Newton step, halved
+    until the rolled-out cost does not rise (a backtracking line search: the full step
+    oscillates on learned models); the plan returned is a true rollout, so ``J`` is Eq. 20 of
+    a feasible plan. Stops when ``J`` changes by less than ``tol`` (relative) and the inputs by less than
     ``u_tol`` times the box's width, or after ``max_iters`` (then ``success`` False).
     """
 
@@ -279,10 +280,18 @@ class ConvergedSQP:
         ok, it = False, 0
         try:
             for it in range(1, self.max_iters + 1):
-                _, U_new, _ = self.rti.iterate(X, U, eta_d)
-                X_new = p.rollout(eta0, U_new)
-                J_new = p.cost(X_new, U_new, eta_d)
-                if not math.isfinite(J_new):
+                _, U_gn, _ = self.rti.iterate(X, U, eta_d)
+                step = U_gn - U
+                a = 1.0
+                while True:                  # backtracking on the cost of the rollout
+                    U_new = U + a * step      # a convex combination: stays in the box U
+                    X_new = p.rollout(eta0, U_new)
+                    J_new = p.cost(X_new, U_new, eta_d)
+                    if (math.isfinite(J_new) and J_new <= J) or a < 1e-6:
+                        break
+                    a *= 0.5
+                if not math.isfinite(J_new) or J_new > J:
+                    ok = J_new <= J * (1 + self.tol) if math.isfinite(J_new) else False
                     break
                 dJ = abs(J - J_new)
                 du = float(np.max(np.abs(U_new - U) / self._du_scale))
