@@ -211,6 +211,11 @@ class ADVSStateEstimator:
         unwrap_yaw: keep ``psi`` continuous over the flight.
         level_camera: ``r`` and ``r_dot`` of the virtual level camera (module docstring)
             instead of the body camera's raw pixels.
+        focal_from_marker: estimate the camera's focal length online from the marker's
+            apparent size and the range sensor's height (the marker's side is known): the
+            ``f`` that makes :func:`marker_height_m` equal the on-target range height, its log
+            filtered with ``focal_tau_s``. It turns frames into the level camera (and gives
+            ``h`` from the marker) with the estimate; the pixels stay the camera's own.
         image_latency_s: the camera's latency [s]: a frame stamped ``image_t`` was captured
             at ``image_t - image_latency_s``, and is turned into the level camera with the
             attitude then (a calibration, e.g. :func:`estimate_image_latency_s` on a log; an
@@ -226,7 +231,8 @@ class ADVSStateEstimator:
                  rate_filter_tau_s: float = 0.0,
                  max_frame_gap_s: float = 0.1, max_pixel_rate_px_s: float = 3000.0,
                  unwrap_yaw: bool = True, level_camera: bool = False,
-                 image_latency_s: float = 0.0):
+                 image_latency_s: float = 0.0, focal_from_marker: bool = False,
+                 focal_tau_s: float = 1.0):
         if not 1 <= int(n_points) <= 4:
             raise ValueError(f"n_points must be 1..4 (the marker's corners), got {n_points!r}")
         if h_source not in H_SOURCES:
@@ -265,6 +271,10 @@ class ADVSStateEstimator:
         if not 0.0 <= image_latency_s < 1.0:
             raise ValueError(f"image_latency_s [s] must be in [0, 1), got {image_latency_s!r}")
         self.image_latency_s = float(image_latency_s)
+        self.focal_from_marker = bool(focal_from_marker)
+        if not focal_tau_s > 0:
+            raise ValueError(f"focal_tau_s [s] must be > 0, got {focal_tau_s!r}")
+        self.focal_tau_s = float(focal_tau_s)
         self.reset()
 
     def reset(self) -> None:
@@ -280,6 +290,8 @@ class ADVSStateEstimator:
         self.h_source = "none"
         self.image_age_s = math.nan
         self._q_hist: list[tuple[float, np.ndarray]] = []    # (t, q_wb) of recent ticks
+        self.focal_scale_est = 1.0        # estimated f over f_px (focal_from_marker)
+        self._t_focal: float | None = None
 
     def _R_at(self, t: float) -> np.ndarray:
         """The attitude estimate at ``t`` (a frame's capture time), interpolated between the
@@ -301,10 +313,31 @@ class ADVSStateEstimator:
             return uv[:n].reshape(-1).copy()
         from .camera import level_camera_pixels
         try:
-            return level_camera_pixels(uv[:n], self._R_at(image_t), self.f_px,
+            return level_camera_pixels(uv[:n], self._R_at(image_t), self.f_used_px,
                                        self.R_body_cam).reshape(-1)
         except ValueError:
             return None
+
+    @property
+    def f_used_px(self) -> float:
+        """The focal length the estimator works with [px]: ``f_px`` times the online
+        estimate's scale (1 unless ``focal_from_marker``)."""
+        return self.f_px * self.focal_scale_est
+
+    def _update_focal(self, t: float, h_range: float, R_wc: np.ndarray) -> None:
+        """One step of the online focal estimate (``focal_from_marker``)."""
+        f = self.f_used_px
+        for _ in range(3):          # h_marker is close to proportional to f: a fixed point
+            h_m = marker_height_m(self._uv, R_wc, f, self.marker_size_m)
+            if not (math.isfinite(h_m) and h_m > 0):
+                return
+            f *= h_range / h_m
+        dt = 0.02 if self._t_focal is None else max(t - self._t_focal, 0.0)
+        a = 1.0 - math.exp(-dt / self.focal_tau_s)
+        log_s = math.log(self.focal_scale_est)
+        log_s += a * (math.log(f / self.f_px) - log_s)
+        self.focal_scale_est = float(min(max(math.exp(log_s), 0.2), 5.0))
+        self._t_focal = t
 
     def _new_frame(self, image_t: float, uv: np.ndarray, visible: bool) -> None:
         uv = np.asarray(uv, dtype=float).reshape(-1, 2)
@@ -370,7 +403,7 @@ class ADVSStateEstimator:
                     Xc = self.R_body_cam.T @ (self.t_body_range_m - t_bc
                                               - np.array([0.0, 0.0, rng]))
                     if Xc[2] > 0:
-                        foot = self.f_px * Xc[:2] / Xc[2]
+                        foot = self.f_used_px * Xc[:2] / Xc[2]
                         c = self._uv.mean(axis=0)
                         side = c + (self._uv - c) * (self.target_side_m / self.marker_size_m)
                         ok = _inside_convex(foot, side)
@@ -379,11 +412,14 @@ class ADVSStateEstimator:
             if ok:
                 h, src = h_r, "range"
                 self._t_on_target = float(obs.t)
+                if self.focal_from_marker and self._uv is not None:
+                    R_f = self._R_at(image_t) if self.level_camera else R
+                    self._update_focal(float(obs.t), h_r, R_f @ self.R_body_cam)
         if (src == "none" and self.h_source_mode == "range" and self._h_last is not None
                 and float(obs.t) - self._t_on_target <= self.h_coast_s):
             h, src = self._h_predicted(float(obs.t), h_dot), "coast"
         if src == "none" and self._uv is not None:
-            h = marker_height_m(self._uv, R_wc, self.f_px, self.marker_size_m)
+            h = marker_height_m(self._uv, R_wc, self.f_used_px, self.marker_size_m)
             src = "marker" if math.isfinite(h) else "none"
         self._h_last = (float(obs.t), h, h_dot) if src in ("range", "coast") else None
         self.h_source = src

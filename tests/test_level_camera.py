@@ -139,3 +139,25 @@ def test_nmpc_estimates_the_latency_online_and_tracks():
     assert out["auto"][1].estimator.image_latency_s == pytest.approx(0.06, abs=0.006)
     assert ma["visible"] > 0.95 and ma["err_mean_m"] < 0.25
     assert m0["err_mean_m"] > 2 * ma["err_mean_m"]
+
+
+def test_focal_length_from_the_marker_size_and_the_range():
+    """A camera whose focal length is 1.5x the nominal one, on a clean flight: the estimate from
+    the marker's apparent size and the range sensor converges to 1.5 (the option is off by
+    default: on the real preset's noisy corners it reads 7-19 % high, not yet explained)."""
+    from pinnvs.effects.catalog import CameraFocal
+    from pinnvs.sim.runner import fly
+
+    log = fly("circle", radius_m=1.0, speed_mps=0.5, duration_s=5.0, seed=0,
+              effects=[CameraFocal(scale=1.5)])
+    from pinnvs.measured import advs_states_from_log
+
+    est = ADVSStateEstimator(f_px=float(log.meta["f"]), level_camera=True,
+                             focal_from_marker=True,
+                             t_body_cam_m=np.asarray(log.meta.get("t_body_cam", [0, 0, -0.06])))
+    advs_states_from_log(log, estimator=est)
+    assert est.focal_scale_est == pytest.approx(1.5, rel=0.01)
+    assert est.f_used_px == pytest.approx(1.5 * float(log.meta["f"]), rel=0.01)
+    plain = ADVSStateEstimator(f_px=float(log.meta["f"]), level_camera=True)
+    advs_states_from_log(log, estimator=plain)
+    assert plain.focal_scale_est == 1.0

@@ -103,6 +103,10 @@ class NMPCController(Controller):
             (:func:`pinnvs.measured.estimate_image_latency_s`), refreshed every
             ``latency_every_s`` once ``latency_min_s`` of frames exist, 0 until the flight
             has rotated enough to tell.
+        focal_from_marker: estimate the camera's focal length online from the marker's
+            apparent size and the range sensor (:class:`~pinnvs.measured.ADVSStateEstimator`)
+            for turning frames into the level camera. The model keeps its nominal ``f``: the
+            pixels are the camera's own, and a model's gain error stays the model's.
     """
 
     name = "nmpc"
@@ -113,7 +117,7 @@ class NMPCController(Controller):
                  derivatives: str = "auto", rate_hz: float = 50.0,
                  rate_filter_tau_s: float = 0.0, image_latency_s="auto",
                  latency_window_s: float = 3.0, latency_every_s: float = 0.25,
-                 latency_min_s: float = 0.5):
+                 latency_min_s: float = 0.5, focal_from_marker: bool = False):
         self.model = model if model is not None else NominalADVSModel("paper")
         self.rate_hz = float(rate_hz)
         self.problem = MPCProblem(self.model, T_s=1.0 / self.rate_hz, N=N, **(problem_kw or {}))
@@ -135,7 +139,7 @@ class NMPCController(Controller):
         self.latency_auto = image_latency_s == "auto"
         self.estimator = ADVSStateEstimator(
             self.model.layout.n_points, params=self.problem.params, level_camera=True,
-            rate_filter_tau_s=rate_filter_tau_s,
+            rate_filter_tau_s=rate_filter_tau_s, focal_from_marker=focal_from_marker,
             image_latency_s=0.0 if self.latency_auto else float(image_latency_s))
         self._latency0 = self.estimator.image_latency_s
         self._latency_n = max(3, int(round(latency_window_s * self.rate_hz)))
@@ -208,7 +212,7 @@ class NMPCController(Controller):
         if keep.sum() < self._latency_min // 2:
             return
         uv_f = np.array([uv for _, uv in self._frames])[keep]
-        d, _ = estimate_image_latency_s(t_f[keep], uv_f, t_k, q_k, self.estimator.f_px,
+        d, _ = estimate_image_latency_s(t_f[keep], uv_f, t_k, q_k, self.estimator.f_used_px,
                                         self.estimator.R_body_cam)
         if d is not None:
             self.estimator.image_latency_s = d
