@@ -65,10 +65,13 @@ class PINNConfig(TrainingSettings):
         residual: ``"flow"`` (``dPhi/dT = f(Phi)``, the default) or ``"printed"`` (Eq. 16 as
             printed, ``f`` at the initial state).
         physics_weight, data_weight: weights of ``E_p`` and ``E_r`` in the training loss
-            (default 1 and 0.02: D is flown in closed loop by a PID, so its inputs follow its
+            (default 1 and 0.001: D is flown in closed loop by a PID, so its inputs follow its
             states and a large data weight teaches input effects the physics does not have;
             the NMPC steers by ``B = dPhi/du``, which P, whose inputs are drawn independently,
-            then sets. The paper's ``E_p + E_r`` is weights 1 and 1).
+            then sets. Measured at full size, eps = 1, on the held-out flights: data weight
+            0.02, 0.005, 0.001, 0 gave a height error at 0.5 s of 0.080, 0.049, 0.032,
+            0.029 m (nominal model 0.033 m) and a pixel error at 1 s of 256, 153, 192, 222 px
+            (nominal 400 px). The paper's ``E_p + E_r`` is weights 1 and 1).
         use_physics: False for the data-driven net of [24] (no physics loss, no nominal model).
         data_scale: the per-component scale of the data residual (:meth:`PINN._data_scale`):
             ``"rate"`` (the output rate scale) or ``"residual"`` (the nominal model's
@@ -82,7 +85,7 @@ class PINNConfig(TrainingSettings):
     hidden: tuple = (96, 96)
     residual: str = "flow"
     physics_weight: float = 1.0
-    data_weight: float = 0.02
+    data_weight: float = 0.001
     use_physics: bool = True
     data_scale: str = "residual"
     loss_scale: str = "D"
