@@ -89,8 +89,8 @@ def test_converged_from():
 def test_closed_loop_flights_never_send_a_bad_command(ics):
     """Nominal model, RTI: from each start no non-finite number, no input outside U, no thrust
     outside the rotors' range, no setpoint tilted beyond U, no solver failure; the loop brings
-    the marker to the image centre at the desired height (6 s)."""
-    rows = R.reliability_flights(ics, duration_s=6.0)
+    the marker to the image centre at the desired height (8 s)."""
+    rows = R.reliability_flights(ics, duration_s=8.0)
     c = R.summarize(rows)
     assert c["flights"] == len(ics)
     assert c["nonfinite"] == c["u_outside_U"] == c["thrust_outside"] == c["tilt_outside"] == 0
@@ -99,7 +99,7 @@ def test_closed_loop_flights_never_send_a_bad_command(ics):
     assert c["visible_at_end"] == len(ics)
     assert c["converged"] >= len(ics) - 1
     for r in rows:
-        assert r["final_centre_px"] < 5.0 and abs(r["final_h_err_m"]) < 0.2
+        assert r["final_centre_px"] < 5.0 and abs(r["final_h_err_m"]) < 0.1
 
 
 def test_injected_failures_and_a_nan_model_are_caught(ics):
