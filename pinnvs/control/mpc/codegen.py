@@ -541,9 +541,12 @@ def _kernel_for(model, T_s: float):
 
 def check_kernel(kernel, model, T_s: float, seed: int = 0, n: int = 3) -> float:
     """The largest mismatch of a kernel against the model itself at ``n`` seeded states near
-    hover: ``F`` against ``model.step`` (relative to ``1 + |F|``), ``J`` against central
-    differences of ``model.step`` (relative to ``1 + |J|``, step ``1e-6 (1 + |z|)``)."""
+    hover: ``F`` against ``model.step`` (relative to ``1 + |F|``), ``J`` against the model's
+    own closed-form ``linearize`` where its class writes one (the flow nets), else against
+    central differences of ``model.step`` with Richardson extrapolation (``(4 D(h/2) - D(h))
+    / 3``, error ``O(h^4)``, ``h = 1e-4 (1 + |z|)``), relative to ``1 + |J|``."""
     from ...augmented import state_from_pose, square_marker_corners
+    from ...learn.base import DiscreteModel
     from .problem import hover_input
 
     rng = np.random.default_rng(seed)
@@ -556,17 +559,25 @@ def check_kernel(kernel, model, T_s: float, seed: int = 0, n: int = 3) -> float:
     F, J = kernel(np.ascontiguousarray(eta), np.ascontiguousarray(u))
     Fm = np.asarray(model.step(eta, u, T_s), dtype=float)
     err = float(np.max(np.abs(F - Fm) / (1.0 + np.abs(Fm))))
-    nx = eta.shape[1]
-    z = np.concatenate([eta, u], axis=1)
-    nz = z.shape[1]
-    hstep = 1e-6 * (1.0 + np.abs(z))                          # (n, nz)
-    E = np.eye(nz)
-    zp = (z[:, None, :] + hstep[:, :, None] * E[None]).reshape(-1, nz)
-    zm = (z[:, None, :] - hstep[:, :, None] * E[None]).reshape(-1, nz)
-    fp = np.asarray(model.step(zp[:, :nx], zp[:, nx:], T_s)).reshape(n, nz, nx)
-    fm = np.asarray(model.step(zm[:, :nx], zm[:, nx:], T_s)).reshape(n, nz, nx)
-    Jfd = ((fp - fm) / (2 * hstep[:, :, None])).transpose(0, 2, 1)
-    return max(err, float(np.max(np.abs(J - Jfd) / (1.0 + np.abs(Jfd)))))
+    if type(model).linearize is not DiscreteModel.linearize:
+        A, B = model.linearize(eta, u, T_s)
+        Jr = np.concatenate([A, B], axis=2)
+    else:
+        nx = eta.shape[1]
+        z = np.concatenate([eta, u], axis=1)
+        nz = z.shape[1]
+        E = np.eye(nz)
+
+        def central(h):                                      # h (n, nz)
+            zp = (z[:, None, :] + h[:, :, None] * E[None]).reshape(-1, nz)
+            zm = (z[:, None, :] - h[:, :, None] * E[None]).reshape(-1, nz)
+            fp = np.asarray(model.step(zp[:, :nx], zp[:, nx:], T_s)).reshape(n, nz, nx)
+            fm = np.asarray(model.step(zm[:, :nx], zm[:, nx:], T_s)).reshape(n, nz, nx)
+            return ((fp - fm) / (2 * h[:, :, None])).transpose(0, 2, 1)
+
+        h = 1e-4 * (1.0 + np.abs(z))
+        Jr = (4.0 * central(0.5 * h) - central(h)) / 3.0
+    return max(err, float(np.max(np.abs(J - Jr) / (1.0 + np.abs(Jr)))))
 
 
 #: the largest :func:`check_kernel` mismatch a kernel may show (finite differences limit it)
