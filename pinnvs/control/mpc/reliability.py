@@ -16,8 +16,9 @@ projected camera), from seeded random initial conditions of the *vehicle*:
   (:class:`CommandAudit`).
 * :func:`reliability_flights`: many of them, counted (:data:`COUNTS`): a non-finite number in
   the log's state or command columns or in any command sent; an NMPC input outside the box
-  ``U`` applied; a thrust command outside ``[0, 4 f_max]``; an attitude setpoint of the NMPC
-  tilted beyond ``U``'s 20 deg; ticks by command source (solver, shifted plan, PID); the marker
+  ``U`` applied; a thrust command of the NMPC outside ``[0, 4 f_max]`` (and, apart, of the
+  image PID flying as the fallback, which does not clip its thrust to the rotors: the plant
+  clips each rotor); an attitude setpoint of the NMPC tilted beyond ``U``'s 20 deg; ticks by command source (solver, shifted plan, PID); the marker
   lost (a tick without it after the start) and whether the flight converged.
 * faults (``fault=``): ``"solver"`` makes a seeded share of the solves raise or return a NaN
   plan (:class:`FaultySolver`), ``"nan_model"`` flies a prediction model whose every output is
@@ -53,6 +54,7 @@ CONVERGED_V_MPS = 0.15
 
 #: the counters of :func:`summarize` (flights with at least one such event, except ``ticks_*``)
 COUNTS = ("flights", "nonfinite", "u_outside_U", "thrust_outside", "tilt_outside",
+          "pid_thrust_outside",
           "with_fallback", "with_shifted_plan", "with_pid_fallback", "marker_lost",
           "lost_after_first_solve", "visible_at_end",
           "converged", "status_not_ok", "injected", "failures_caught")
@@ -294,6 +296,7 @@ def fly_initial_condition(ctrl, ic: InitialCondition, duration_s: float = 8.0, s
     rec = np.array(audit.records, dtype=float).reshape(-1, 3)
     thrust, tilt, finite = rec[:, 0], rec[:, 1], rec[:, 2].astype(bool)
     T_max = 4.0 * p.params.max_rotor_thrust_N
+    bad_thrust = ~((thrust >= 0.0) & (thrust <= T_max * (1 + 1e-9)))
     d = log.data
     cols = ["x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz",
             "thrust", "mx", "my", "mz"]
@@ -318,7 +321,8 @@ def fly_initial_condition(ctrl, ic: InitialCondition, duration_s: float = 8.0, s
         "status": log.meta.get("status"),
         "nonfinite": nonfinite,
         "u_outside_U": int(np.sum(np.any((u < p.u_lo - tol) | (u > p.u_hi + tol), axis=1))),
-        "thrust_outside": int(np.sum(~((thrust >= 0.0) & (thrust <= T_max * (1 + 1e-9))))),
+        "thrust_outside": int(np.sum(bad_thrust[applied])),
+        "pid_thrust_outside": int(np.sum(bad_thrust[~applied])),
         "tilt_outside": int(np.sum(tilt[applied] > nmpc.tilt_max_rad + 1e-9)),
         "pid_tilt_over_U": int(np.sum(tilt[~applied] > nmpc.tilt_max_rad + 1e-9)),
         "ticks": len(src), "ticks_solver": ticks["solver"],
@@ -369,7 +373,8 @@ def summarize(rows: list[dict]) -> dict:
     c = {k: 0 for k in COUNTS}
     c["flights"] = n
     for r in rows:
-        for k in ("nonfinite", "u_outside_U", "thrust_outside", "tilt_outside"):
+        for k in ("nonfinite", "u_outside_U", "thrust_outside", "tilt_outside",
+                  "pid_thrust_outside"):
             c[k] += int(r[k] > 0)
         c["with_fallback"] += int(r["solver_failures"] > 0)
         c["with_shifted_plan"] += int(r["ticks_shifted_plan"] > 0)
