@@ -375,7 +375,7 @@ def summarize(rows: list[dict]) -> dict:
     for r in rows:
         for k in ("nonfinite", "u_outside_U", "thrust_outside", "tilt_outside",
                   "pid_thrust_outside"):
-            c[k] += int(r[k] > 0)
+            c[k] += int(r.get(k, 0) > 0)      # .get: rows of older code lack a count
         c["with_fallback"] += int(r["solver_failures"] > 0)
         c["with_shifted_plan"] += int(r["ticks_shifted_plan"] > 0)
         c["with_pid_fallback"] += int(r["ticks_pid_fallback"] > 0)
