@@ -177,3 +177,22 @@ def test_converged_sqp_reports_a_model_returning_nan():
     eta0 = S.initial_state(P.layout, (10.0, 5.0), 4.2)
     plan = S.ConvergedSQP(P, derivatives="casadi").solve(eta0, S.static_target(P, eta0, 4.0))
     assert not plan.success and np.isnan(plan.J)
+
+
+def test_substeps_compose_the_flow_map_and_its_jacobians():
+    """Five 20 ms steps of the nominal model are its 0.1 s RK4 step (5 sub-steps at 50 /s),
+    and the chained Jacobians equal the model's own."""
+    from pinnvs.learn.base import NominalADVSModel
+
+    nom = NominalADVSModel("paper", rk4_steps_per_s=50.0)
+    m = S.SubSteps(nom, 0.02)
+    P = S.stability_problem(model=m)
+    eta = S.initial_state(P.layout, (60.0, -30.0), 4.5, (0.4, -0.2, 0.1))
+    u = P.u_hover + np.array([1.0, 0.3, -0.2, 0.01, -0.02, 0.005])
+    assert np.allclose(m.step(eta, u, 0.1), nom.step(eta, u, 0.1), atol=1e-12, rtol=0)
+    A, B = m.linearize(eta[None], u[None], 0.1)
+    A0, B0 = nom.linearize(eta[None], u[None], 0.1)
+    assert np.allclose(A, A0, atol=1e-10) and np.allclose(B, B0, atol=1e-10)
+    assert np.allclose(np.asarray(P.F(eta, u)).ravel(), nom.step(eta, u, 0.1), atol=1e-12)
+    with pytest.raises(ValueError, match="dt_s"):
+        S.SubSteps(nom, 0.0)

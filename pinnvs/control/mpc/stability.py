@@ -40,6 +40,7 @@ import numpy as np
 
 from ...augmented import StateLayout, flow_map, r_cam_uav
 from ...params import CAMERA, EXPERIMENT, TABLE_I
+from ...learn.base import DiscreteModel
 from ...symbolic import NUMPY
 from .horizon import AdaptiveHorizon, contraction_factor
 from .ipopt import IpoptSolver
@@ -49,7 +50,7 @@ __all__ = ["CASES", "stability_problem", "static_target", "initial_state", "stag
            "weighted_cost", "candidate_cost", "monotone_decrease", "ClosedLoop", "closed_loop",
            "case_table", "alpha_by_horizon", "kappa_bounds", "RegionSample", "sample_region",
            "circle_agv_disturbance", "min_weight_decrease", "fixed_horizon_loops", "CONVERGED_Q", "W_FLOOR",
-           "ConvergedSQP"]
+           "ConvergedSQP", "SubSteps"]
 
 #: the three cases of the proof, by the horizon change from step k to k+1
 CASES = ("decreasing", "unchanged", "increasing")
@@ -245,6 +246,51 @@ class ClosedLoop:
         ``|x_K - eta_d|_Q^2`` below :data:`CONVERGED_Q` (about 3 % of the Bryson excursions:
         0.8 px, 1.6 cm)."""
         return bool(self.error_norm()[-1] < CONVERGED_Q and self.success.all())
+
+
+class SubSteps(DiscreteModel):
+    """A model's flow map at step ``dt_s`` composed to a longer step: ``step(eta, u, T)``
+    applies ``model.step(., u, T / n)`` ``n = ceil(T / dt_s)`` times with ``u`` held.
+
+    For a learned model trained on steps up to ``dt_s`` (the PINN's physics set P and data set
+    D have ``T <= 20 ms``) the checks' 0.1 s step is then five of its own steps, not an
+    extrapolation in ``T``. Any backend (the inner model's ``step`` is); :meth:`linearize`
+    chains the inner model's batched Jacobians (``A = A_n ... A_1``,
+    ``B = sum_j A_n ... A_{j+1} B_j``).
+    """
+
+    def __init__(self, model, dt_s: float = 0.02):
+        if not dt_s > 0:
+            raise ValueError(f"dt_s [s] must be > 0, got {dt_s!r}")
+        self.model, self.dt_s = model, float(dt_s)
+        self.layout, self.n_inputs = model.layout, model.n_inputs
+        self.name = f"{getattr(model, 'name', 'model')}-x{dt_s * 1e3:g}ms"
+
+    def step(self, eta, u, T: float):
+        n = self._n(T)
+        for _ in range(n):
+            eta = self.model.step(eta, u, T / n)
+        return eta
+
+    def linearize(self, eta, u, T: float):
+        return self._linearize(eta, u, T)
+
+    def _n(self, T: float) -> int:
+        if not T > 0:
+            raise ValueError(f"T must be > 0 s, got {T!r}")
+        return max(1, int(math.ceil(T / self.dt_s - 1e-9)))
+
+    def _linearize(self, eta, u, T):
+        n = self._n(T)
+        x = np.atleast_2d(np.asarray(eta, dtype=float))
+        u = np.atleast_2d(np.asarray(u, dtype=float))
+        A = np.broadcast_to(np.eye(x.shape[1]), (len(x),) + (x.shape[1],) * 2).copy()
+        B = np.zeros((len(x), x.shape[1], u.shape[1]))
+        for _ in range(n):
+            Ai, Bi = self.model.linearize(x, u, T / n)
+            A, B = Ai @ A, Ai @ B + Bi
+            x = np.asarray(self.model.step(x, u, T / n), dtype=float)
+        return A, B
 
 
 class ConvergedSQP:
