@@ -313,7 +313,8 @@ class ADVSStateEstimator:
             return uv[:n].reshape(-1).copy()
         from .camera import level_camera_pixels
         try:
-            return level_camera_pixels(uv[:n], self._R_at(image_t), self.f_used_px,
+            return level_camera_pixels(uv[:n], self._R_at(image_t - self.image_latency_s),
+                                       self.f_used_px,
                                        self.R_body_cam).reshape(-1)
         except ValueError:
             return None
@@ -371,8 +372,10 @@ class ADVSStateEstimator:
 
     def update(self, obs: Observation) -> np.ndarray:
         """``eta`` ``(4n+8,)`` at ``obs.t`` (NaN where not measured; see :attr:`valid`)."""
-        # the frame's capture time: its stamp less the camera's latency (0 unless calibrated)
-        image_t = float(obs.image_t) - self.image_latency_s
+        # the frame's stamp: it orders the frames and times the rates (a constant latency
+        # cancels in their differences); its capture time, the stamp less the camera's
+        # latency, picks the attitude the frame is turned with (_pixels)
+        image_t = float(obs.image_t)
         q = np.asarray(obs.q_wb, dtype=float)
         R = quat_to_rotmat(q)
         if self.level_camera:
@@ -380,7 +383,7 @@ class ADVSStateEstimator:
             del self._q_hist[:-64]                 # > 1 s at 50 Hz: past any latency or gap
         if self._image_t is None or image_t > self._image_t:
             self._new_frame(image_t, obs.uv_px, obs.visible)
-        self.image_age_s = float(obs.t) - image_t
+        self.image_age_s = float(obs.t) - (image_t - self.image_latency_s)
         euler = rotmat_to_euler(R)
         if self.unwrap_yaw and self._psi_prev is not None:
             euler[2] += 2.0 * math.pi * round((self._psi_prev - euler[2]) / (2.0 * math.pi))
@@ -413,7 +416,8 @@ class ADVSStateEstimator:
                 h, src = h_r, "range"
                 self._t_on_target = float(obs.t)
                 if self.focal_from_marker and self._uv is not None:
-                    R_f = self._R_at(image_t) if self.level_camera else R
+                    R_f = (self._R_at(image_t - self.image_latency_s) if self.level_camera
+                           else R)
                     self._update_focal(float(obs.t), h_r, R_f @ self.R_body_cam)
         if (src == "none" and self.h_source_mode == "range" and self._h_last is not None
                 and float(obs.t) - self._t_on_target <= self.h_coast_s):
@@ -516,7 +520,8 @@ LATENCY_GRID_S = tuple(np.round(np.arange(0.0, 0.1001, 0.005), 3))
 def estimate_image_latency_s(frame_t: np.ndarray, uv_px: np.ndarray, t_ticks: np.ndarray,
                              q_ticks: np.ndarray, f_px: float, R_body_cam=R_BODY_CAM_NOMINAL,
                              grid_s=LATENCY_GRID_S, max_frame_gap_s: float = 0.1,
-                             min_gain: float = 0.1, band: int = 9) -> tuple[float | None, np.ndarray]:
+                             min_gain: float = 0.1, band: int = 9,
+                             min_depth_px2: float = 0.05) -> tuple[float | None, np.ndarray]:
     """The camera's latency [s] from the frames and the attitude estimates alone.
 
     A frame turned into the level camera with the attitude of the wrong time keeps a part of
@@ -537,7 +542,9 @@ def estimate_image_latency_s(frame_t: np.ndarray, uv_px: np.ndarray, t_ticks: np
             (NaN where not seen); t_ticks, q_ticks: ``(M,)``, ``(M, 4)`` the attitude
             estimates; f_px: focal length [px].
         min_gain: the minimum must be this much (relative) below the cost at the grid's
-            worst: otherwise the flight rotated too little to tell, and None is returned.
+            worst, and ``min_depth_px2`` [px^2] below it in absolute terms (a rotation that
+            moves the image measurably: 0.05 px^2 is 0.2 px RMS): otherwise the flight rotated
+            too little to tell, and None is returned.
     Returns:
         ``(latency_s or None, costs (len(grid_s),))``.
     """
@@ -558,8 +565,9 @@ def estimate_image_latency_s(frame_t: np.ndarray, uv_px: np.ndarray, t_ticks: np
     if not np.all(np.isfinite(costs)):
         return None, costs
     best = int(np.argmin(costs))
-    if costs.max() < 1e-12 or costs[best] > (1.0 - min_gain) * costs.max():
-        return None, costs                      # (no rotation seen: nothing to tell by)
+    if (costs.max() - costs[best] < min_depth_px2
+            or costs[best] > (1.0 - min_gain) * costs.max()):
+        return None, costs                      # (too little rotation seen to tell by)
     return float(grid_s[best]), costs
 
 

@@ -101,8 +101,9 @@ class NMPCController(Controller):
             with the attitude at its capture time), or ``"auto"`` (default): estimated online
             from the frames and the attitude estimates of the last ``latency_window_s``
             (:func:`pinnvs.measured.estimate_image_latency_s`), refreshed every
-            ``latency_every_s`` once ``latency_min_s`` of frames exist, 0 until the flight
-            has rotated enough to tell.
+            ``latency_every_s`` once ``latency_min_s`` of frames exist (the median of the
+            last three estimates, each from a criterion at least 30 % deeper than flat), 0
+            until the flight has rotated enough to tell.
         focal_from_marker: estimate the camera's focal length online from the marker's
             apparent size and the range sensor (:class:`~pinnvs.measured.ADVSStateEstimator`)
             for turning frames into the level camera. The model keeps its nominal ``f``: the
@@ -213,10 +214,13 @@ class NMPCController(Controller):
             return
         uv_f = np.array([uv for _, uv in self._frames])[keep]
         d, _ = estimate_image_latency_s(t_f[keep], uv_f, t_k, q_k, self.estimator.f_used_px,
-                                        self.estimator.R_body_cam)
+                                        self.estimator.R_body_cam, min_gain=0.3)
         if d is not None:
-            self.estimator.image_latency_s = d
             self.latency_estimates.append((float(obs.t), d))
+            # the median of the last three: a lone estimate from a window that hardly rotated
+            # (a near-flat criterion) does not move the latency
+            self.estimator.image_latency_s = float(np.median(
+                [e for _, e in self.latency_estimates[-3:]]))
 
     def update(self, obs: Observation) -> Command:
         pid_cmd = self.pid.update(obs)      # always: its target filter stays current
