@@ -105,10 +105,13 @@ def test_attitude_interpolation_between_ticks():
 
 
 def test_latency_is_recovered_from_frames_and_attitudes():
-    """The vehicle rocks above a still marker; each frame is stamped ``d`` after it was taken:
-    the estimate is ``d`` (on the grid), and a vehicle that does not rotate gives None."""
+    """The vehicle rocks above a still marker (a slow sway plus the few-hertz jitter of an
+    attitude loop, which is what the band-passed criterion sees); each frame is stamped ``d``
+    after it was taken: the estimate is ``d`` (on the grid), and a vehicle that does not rotate
+    gives None."""
     t_k = 0.02 * np.arange(150)
-    eul = lambda t: (0.15 * np.sin(2 * np.pi * 1.3 * t), 0.1 * np.cos(2 * np.pi * 0.9 * t), 0.5)
+    eul = lambda t: (0.15 * np.sin(2 * np.pi * 1.3 * t) + 0.03 * np.sin(2 * np.pi * 4.1 * t),
+                     0.1 * np.cos(2 * np.pi * 0.9 * t) + 0.03 * np.cos(2 * np.pi * 3.7 * t), 0.5)
     q_k = np.array([rotmat_to_quat(euler_to_rotmat(*eul(t))) for t in t_k])
     for d in (0.0, 0.02, 0.045, 0.08):
         cap = t_k[5:]                                   # capture times, stamped cap + d
