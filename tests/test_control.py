@@ -85,3 +85,18 @@ def test_loop_margins():
     # PID around a double integrator is conditionally stable: a lower gain margin exists
     assert -40 < rep["altitude z"]["gm_low_dB"] < -6
     assert rep["rate roll/pitch"]["gm_low_dB"] == -math.inf
+
+
+def test_thrust_is_clipped_to_what_the_rotors_make():
+    """A demand beyond the rotors (a fast-falling low start) is sent as the rotors' maximum, not
+    more; a level demand below it is sent unchanged (m (g + a))."""
+    import numpy as np
+
+    from pinnvs.control.pid import thrust_attitude_from_acceleration
+    from pinnvs.params import TABLE_I
+
+    top = 4.0 * TABLE_I.max_rotor_thrust_N
+    thrust, _ = thrust_attitude_from_acceleration((0.0, 0.0, 30.0), 0.0, np.eye(3), TABLE_I)
+    assert thrust == top
+    thrust, _ = thrust_attitude_from_acceleration((0.0, 0.0, 2.0), 0.0, np.eye(3), TABLE_I)
+    assert abs(thrust - TABLE_I.mass_kg * (TABLE_I.g_mps2 + 2.0)) < 1e-12 and thrust < top

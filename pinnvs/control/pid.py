@@ -53,7 +53,9 @@ def thrust_attitude_from_acceleration(a_des_world, yaw_des_rad: float, R_world_b
     held yaw ``yaw_des_rad`` (Z-Y-X Euler angles, so the setpoint's yaw is exactly
     ``yaw_des_rad``). The thrust sent is the force's projection on the *current* body z
     axis, ``u_T = [u_x, u_y, u_z] . R e_3`` (so that a vehicle still tilting does not climb or
-    sink), clipped at zero; with the body at the setpoint it equals ``|u|``.
+    sink), clipped to what the four rotors can make, ``[0, 4 max_rotor_thrust_N]`` (the
+    reliability audit found the image PID asking up to 38 N of 32 N on fast-falling low
+    starts); with the body at the setpoint it equals ``|u|``.
     """
     g, m = params.g_mps2, params.mass_kg
     ax, ay, az = a_des_world
@@ -69,7 +71,7 @@ def thrust_attitude_from_acceleration(a_des_world, yaw_des_rad: float, R_world_b
     # Z-Y-X Euler -> quaternion (equal to pinnvs.frames.euler_to_quat; 25x faster)
     mujoco.mju_euler2Quat(q_des, np.array([phi_d, theta_d, float(yaw_des_rad)]), "XYZ")
     (_, _, r02), (_, _, r12), (_, _, r22) = np.asarray(R_world_body, dtype=float).tolist()
-    thrust = max(0.0, Fx * r02 + Fy * r12 + Fz * r22)
+    thrust = min(max(0.0, Fx * r02 + Fy * r12 + Fz * r22), 4.0 * params.max_rotor_thrust_N)
     return thrust, q_des
 
 
