@@ -263,15 +263,11 @@ def test_level_camera_pixels():
     assert not np.allclose(uv2, want, atol=1.0)
 
 
-class _NaNModel(NominalADVSModel):
-    """A model that returns NaN (a broken learned model)."""
+def _NaNModel():
+    """A model that returns NaN (a broken learned model): the reliability audit's own."""
+    from pinnvs.control.mpc.reliability import NaNModel
 
-    def __init__(self):
-        super().__init__("paper")
-        self.name = "nan-model"
-
-    def step(self, eta, u, T):
-        return super().step(eta, u, T) * float("nan")
+    return NaNModel()
 
 
 def test_fallbacks_on_solver_failure_and_nan_model():

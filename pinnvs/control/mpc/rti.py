@@ -459,17 +459,26 @@ class RTISolver:
             return self._iterate_blocked_numpy(X_bar, U_bar, eta_d, Fx, J)
         return self._iterate_numpy(X_bar, U_bar, eta_d, Fx, J)
 
-    def _iterate_numpy(self, X_bar, U_bar, eta_d, Fx, J):
+    def _linearised(self, X_bar, U_bar, eta_d, Fx, J):
+        """The Gauss-Newton QP's data at the linearisation point (NumPy paths): ``A, B`` from
+        ``J``, the shooting gaps ``d = F(x_i, u_i) - x_(i+1)``, the weighted state and input
+        Hessian diagonals ``Wx, Wu`` (Eq. 20's ``(i/N)^m`` weights) and gradients ``qx, qu``."""
         p = self.problem
-        N = U_bar.shape[0]
         nx = p.nx
         A, B = J[:, :, :nx], J[:, :, nx:]
         d = Fx - X_bar[1:]
-        wx, wu = p.weights(N)
+        wx, wu = p.weights(U_bar.shape[0])
         Wx = wx[:, None] * p.Q[None, :]
         qx = Wx * (X_bar[1:] - eta_d)
         Wu = wu[:, None] * p.R[None, :]
         qu = Wu * (U_bar - p.u_hover)
+        return A, B, d, Wx, qx, Wu, qu
+
+    def _iterate_numpy(self, X_bar, U_bar, eta_d, Fx, J):
+        p = self.problem
+        N = U_bar.shape[0]
+        nx = p.nx
+        A, B, d, Wx, qx, Wu, qu = self._linearised(X_bar, U_bar, eta_d, Fx, J)
         # the soft state box: the squared violation at the linearised prediction X_bar + c
         # (computed after condensing; the Hessian term needs the active set first)
         sens = forward_sensitivities(A, B, d, self._P_buffer(N))
@@ -510,13 +519,7 @@ class RTISolver:
         N, nx, nu = U_bar.shape[0], p.nx, p.nu
         blk = block_map(N, self.blocks)
         nb = int(blk[-1]) + 1
-        A, B = J[:, :, :nx], J[:, :, nx:]
-        d = Fx - X_bar[1:]
-        wx, wu = p.weights(N)
-        Wx = wx[:, None] * p.Q[None, :]
-        qx = Wx * (X_bar[1:] - eta_d)
-        Wu = wu[:, None] * p.R[None, :]
-        qu = Wu * (U_bar - p.u_hover)
+        A, B, d, Wx, qx, Wu, qu = self._linearised(X_bar, U_bar, eta_d, Fx, J)
         c, P = forward_sensitivities(A, B, d)
         Wx, qx = self._soft_box(X_bar, c, Wx, qx)
         E = np.kron(np.eye(nb)[blk], np.eye(nu))               # (N nu, nb nu)
