@@ -8,7 +8,9 @@ graph and against the model's NumPy ``step``.
 """
 from __future__ import annotations
 
+import ctypes
 import os
+from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
@@ -247,6 +249,48 @@ def test_one_compiled_kernel_serves_every_model(learned, data, tmp_path, monkeyp
     F2, J2 = StageDerivatives(other, T_S)(eta, u)
     assert not np.allclose(J1, J2)
     assert np.allclose(F2, other.step(eta, u, T_S), rtol=1e-12)
+
+
+@needs_c
+def test_the_included_header_is_part_of_the_compile_cache_key(tmp_path, monkeypatch):
+    """A header's text is hashed with the source: a changed header is a new library (not the
+    stale one from the cache), the same header is the cached one."""
+    monkeypatch.setenv("PINNVS_CACHE", str(tmp_path / "cache"))
+    src = '#include "k.h"\nint pinnvs_k(void) { return K; }\n'
+    libs = [codegen._compile(src, "k", (("-O0",),), {"k.h": f"#define K {k}\n"}) for k in (1, 2)]
+    assert libs[0] != libs[1]
+    assert [ctypes.CDLL(str(p)).pinnvs_k() for p in libs] == [1, 2]
+    assert codegen._compile(src, "k", (("-O0",),), {"k.h": "#define K 1\n"}) == libs[0]
+    # a package source finds its headers beside it; without one it is not built
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "k.c").write_text(src)
+    monkeypatch.setattr(codegen, "__file__", str(pkg / "codegen.py"))
+    assert codegen.compile_package_source("k.c", "k", (("-O0",),)) is None
+    (pkg / "k.h").write_text("#define K 3\n")
+    assert ctypes.CDLL(str(codegen.compile_package_source("k.c", "k", (("-O0",),)))).pinnvs_k() == 3
+
+
+def test_the_c_kernels_share_one_header_that_an_install_ships():
+    """condense.c and model_kernels.c include one header (gemm_rm in one place), and the
+    package data of pyproject.toml takes every header the package's C files include."""
+    import fnmatch
+    import re
+    import tomllib
+
+    here = Path(codegen.__file__).parent
+    root = Path(__file__).resolve().parents[1]
+    globs = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "package-data"]["pinnvs"]
+    for c in ("condense.c", "model_kernels.c"):
+        text = (here / c).read_text()
+        assert '#include "blas_rm.h"' in text and "static void gemm_rm" not in text
+    pkg_root = Path(codegen.__file__).parents[2]
+    for c in pkg_root.rglob("*.c"):
+        for h in re.findall(r'#\s*include\s+"([^"]+)"', c.read_text()):
+            rel = (c.parent / h).relative_to(pkg_root).as_posix()
+            assert (c.parent / h).exists(), rel
+            assert any(fnmatch.fnmatch(rel, g) for g in globs), rel
 
 
 def test_a_model_of_another_form_is_not_given_the_kernel(learned):

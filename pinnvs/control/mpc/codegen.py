@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -63,23 +64,46 @@ def cache_dir() -> Path:
 
 
 def _compile(c_source: str, name: str,
-             flag_sets=(("-O2",), ("-O1",), ("-O0",))) -> Path | None:
-    """The shared library of ``c_source`` (cached by the hash of the source and the flags);
-    the first flag set that builds wins; None without a compiler or if none builds."""
+             flag_sets=(("-O2",), ("-O1",), ("-O0",)),
+             headers: dict[str, str] | None = None) -> Path | None:
+    """The shared library of ``c_source`` (cached by the hash of the source, the headers it
+    is built with and the flags); ``headers``: ``{file name: text}`` written beside the source
+    for its ``#include "..."``; the first flag set that builds wins; None without a compiler
+    or if none builds."""
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         return None
+    headers = dict(sorted((headers or {}).items()))
     tag = _cpu_tag() if any("-march=native" in f for fs in flag_sets for f in fs) else ""
-    digest = hashlib.sha256((c_source + repr(flag_sets) + tag).encode()).hexdigest()[:20]
+    key = c_source + "".join(f"\0{h}\0{text}" for h, text in headers.items())
+    digest = hashlib.sha256((key + repr(flag_sets) + tag).encode()).hexdigest()[:20]
     out_dir = cache_dir()
     lib = out_dir / f"{name}_{digest}.so"
     if lib.exists():
         return lib
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
-        return _build(cc, c_source, name, flag_sets, out_dir, lib)
+        return _build(cc, c_source, name, flag_sets, out_dir, lib, headers)
     except OSError:                      # a read-only cache: the caller falls back
         return None
+
+
+_LOCAL_INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"', re.MULTILINE)
+
+
+def compile_package_source(file_name: str, name: str,
+                           flag_sets=(("-O3", "-march=native"), ("-O2",))) -> Path | None:
+    """The shared library of a C file of this package (beside this module, e.g.
+    ``condense.c``), built by :func:`_compile` with the package headers it includes
+    (``#include "blas_rm.h"``, read from beside it and part of the cache key); None where the
+    source or a header is missing (an install without them) or nothing builds it."""
+    here = Path(__file__).parent
+    try:
+        source = (here / file_name).read_text()
+        headers = {h: (here / h).read_text() for h in _LOCAL_INCLUDE.findall(source)}
+    except OSError:
+        return None
+    return _compile(source, name, flag_sets, headers)
 
 
 def _cpu_tag() -> str:
@@ -95,10 +119,13 @@ def _cpu_tag() -> str:
     return platform.machine() + platform.processor() + "".join(lines)
 
 
-def _build(cc, c_source, name, flag_sets, out_dir: Path, lib: Path) -> Path | None:
+def _build(cc, c_source, name, flag_sets, out_dir: Path, lib: Path,
+           headers: dict[str, str]) -> Path | None:
     with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
         src = Path(tmp) / f"{name}.c"
         src.write_text(c_source)
+        for h, text in headers.items():
+            (Path(tmp) / h).write_text(text)
         tmp_lib = Path(tmp) / "lib.so"
         for flags in flag_sets:
             r = subprocess.run([cc, *flags, "-fPIC", "-shared", str(src), "-o", str(tmp_lib)],
@@ -259,10 +286,7 @@ def _kernel_lib():
     """``model_kernels.c`` beside this file, compiled once (``ctypes.CDLL``), or None."""
     import ctypes
 
-    path = Path(__file__).with_name("model_kernels.c")
-    if not path.exists():
-        return None
-    lib = _compile(path.read_text(), "pinnvs_model_kernels", (("-O3", "-march=native"), ("-O2",)))
+    lib = compile_package_source("model_kernels.c", "pinnvs_model_kernels")
     if lib is None:
         return None
     dll = ctypes.CDLL(str(lib))

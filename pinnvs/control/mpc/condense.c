@@ -25,6 +25,8 @@
 #include <string.h>
 #include <time.h>
 
+#include "blas_rm.h"     /* dgemm_f, gemm_rm */
+
 static double now_s(void)
 {
     struct timespec t;
@@ -124,9 +126,6 @@ void pinnvs_condense_bwd(int N, int nx, int nu, const double *restrict A,
 }
 
 /* ---- one real-time iteration's QP part ---------------------------------------------------- */
-typedef void (*dgemm_f)(const char *, const char *, const int *, const int *, const int *,
-                        const double *, const double *, const int *, const double *,
-                        const int *, const double *, double *, const int *);
 typedef void (*dgemv_f)(const char *, const int *, const int *, const double *, const double *,
                         const int *, const double *, const int *, const double *, double *,
                         const int *);
@@ -172,16 +171,6 @@ long pinnvs_rti_work_size(int N, int nx, int nu, int nblk)
     const long nV = (long)nblk * nu;
     (void)N;
     return 3L * nx * nx + 2L * nx * nu + 4L * nx + nV * nV + 9L * nV + (long)nx * nV + 16;
-}
-
-/* row-major C (m x n) = alpha op(A) op(B) + beta C, through column-major BLAS (C' = op(B)' op(A)') */
-static void gemm_rm(dgemm_f g, int ta, int tb, int m, int n, int k, double alpha,
-                    const double *A, int lda, const double *B, int ldb, double beta, double *C,
-                    int ldc)
-{
-    if (m <= 0 || n <= 0) return;
-    const char a = ta ? 'T' : 'N', b = tb ? 'T' : 'N';
-    g(&b, &a, &n, &m, &k, &alpha, B, &ldb, A, &lda, &beta, C, &ldc);
 }
 
 /* 1/2 x'Hx + h'x and Hx (H symmetric: a row-major H is its own column-major transpose) */

@@ -19,9 +19,7 @@
 #include <stdint.h>
 #include <string.h>
 
-typedef void (*dgemm_f)(const char *, const char *, const int *, const int *, const int *,
-                        const double *, const double *, const int *, const double *,
-                        const int *, const double *, double *, const int *);
+#include "blas_rm.h"     /* dgemm_f, gemm_rm */
 
 /* tanh without a libm call, branch-free so that the compiler vectorises it over a layer:
  * tanh|x| = (1 - e) / (1 + e) with e = exp(-2 min(|x|, 20)) = 2^k p(r) (range reduction,
@@ -67,15 +65,6 @@ static inline double tanh_fast(double x)
     double y = ax < 0.125 ? ys : (1.0 - e) / (1.0 + e);
     y = ax == ax ? y : ax;                                    /* NaN stays NaN */
     return copysign(y, x);
-}
-
-static void gemm_rm(dgemm_f g, int ta, int tb, int m, int n, int k, double alpha,
-                    const double *A, int lda, const double *B, int ldb, double beta, double *C,
-                    int ldc)
-{
-    if (m <= 0 || n <= 0) return;
-    const char a = ta ? 'T' : 'N', b = tb ? 'T' : 'N';
-    g(&b, &a, &n, &m, &k, &alpha, B, &ldb, A, &lda, &beta, C, &ldc);
 }
 
 /* work: at least pinnvs_mlp_work_size(L, sizes, B) doubles */

@@ -53,7 +53,6 @@ import ctypes
 import math
 import time
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 from scipy.linalg import lapack
@@ -86,12 +85,10 @@ def forward_sensitivities(A: np.ndarray, B: np.ndarray, d: np.ndarray, P_out=Non
 @lru_cache(maxsize=1)
 def _c_lib():
     """The compiled kernels of ``condense.c`` beside this file (a ``ctypes.CDLL``), or None."""
-    from .codegen import _compile
+    from .codegen import compile_package_source
 
-    path = Path(__file__).with_name("condense.c")
-    if not path.exists():          # an install without the C source: NumPy does it
-        return None
-    lib = _compile(path.read_text(), "pinnvs_condense", (("-O3", "-march=native"), ("-O2",)))
+    # None also for an install without the C source or its header: NumPy does it
+    lib = compile_package_source("condense.c", "pinnvs_condense")
     if lib is None:
         return None
     dll = ctypes.CDLL(str(lib))
