@@ -44,6 +44,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,7 +52,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .atomic import write_text_atomic
+from .atomic import write_atomic, write_text_atomic
 
 __all__ = ["REQUIRED_COLUMNS", "IMAGE_COLUMNS", "TARGET_COLUMNS", "OPTIONAL_COLUMNS", "UNITS",
            "FlightLog", "LogError", "load_log", "save_log", "validate_frame", "validate_meta",
@@ -578,8 +579,12 @@ def load_log(path: str | os.PathLike, meta: str | os.PathLike | dict | None = No
 def save_log(log: FlightLog, path: str | os.PathLike, *, overwrite: bool = True) -> Path:
     """Write the table (format from the suffix) and the sidecar beside it.
 
-    Both files are written to temporary names first and then renamed, so a failure never
-    leaves a half-written log in place of a good one.
+    Each file is written to a temporary file of its own (a unique name) and renamed onto its
+    place (:func:`~pinnvs.atomic.write_atomic`): a failure never leaves a half-written log or
+    sidecar in place of a good one, nor a temporary behind. The sidecar is serialised before
+    anything is written (a value JSON cannot hold fails with the old files untouched), and
+    concurrent writers of the same folder take turns (an exclusive lock on the folder, where
+    the OS has ``fcntl``), so the table and its sidecar on disk are always one writer's pair.
     """
     path = Path(path)
     if path.exists() and not overwrite:
@@ -588,16 +593,34 @@ def save_log(log: FlightLog, path: str | os.PathLike, *, overwrite: bool = True)
     suffix = path.suffix.lower()
     if suffix not in (".parquet", ".csv"):
         raise LogError(f"unknown log format '{path.suffix}': use .parquet or .csv")
-    tmp = path.with_name(path.name + ".tmp")
-    tmp_meta = sidecar_path(path).with_name(sidecar_path(path).name + ".tmp")
+    meta_text = json.dumps(log.meta, indent=2, sort_keys=True, default=_json_default)
     if suffix == ".parquet":
-        log.data.to_parquet(tmp, index=False)
+        def write_table(tmp: str) -> None:
+            log.data.to_parquet(tmp, index=False)
     else:
-        log.data.to_csv(tmp, index=False, float_format="%.9g")
-    tmp_meta.write_text(json.dumps(log.meta, indent=2, sort_keys=True, default=_json_default))
-    os.replace(tmp, path)
-    os.replace(tmp_meta, sidecar_path(path))
+        def write_table(tmp: str) -> None:
+            log.data.to_csv(tmp, index=False, float_format="%.9g")
+    with _folder_lock(path.parent):
+        write_atomic(path, write_table, suffix=".tmp" + suffix)
+        write_text_atomic(sidecar_path(path), meta_text)
     return path
+
+
+@contextmanager
+def _folder_lock(folder: Path):
+    """An exclusive ``flock`` on the folder itself (no lock file left behind); none where the
+    OS has no ``fcntl``."""
+    try:
+        import fcntl
+    except ImportError:                 # Windows: atomic renames only
+        yield
+        return
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)                    # releases the lock
 
 
 def vehicle_sidecar(params) -> dict[str, Any]:

@@ -249,6 +249,77 @@ def test_write_text_atomic_leaves_the_old_file_on_failure(tmp_path):
     assert p.read_text() == "old" and sorted(x.name for x in tmp_path.iterdir()) == ["a.json"]
 
 
+def _tagged(log, tag, n_rows):
+    """The first ``n_rows`` of ``log`` with ``tag`` in its sidecar (which writer saved it)."""
+    return FlightLog(log.data.iloc[:n_rows].reset_index(drop=True), {**log.meta, "writer": tag})
+
+
+def _left_temporaries(folder):
+    return [p.name for p in folder.iterdir() if ".tmp" in p.name or p.name.startswith(".")]
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".csv"])
+def test_logs_saved_concurrently_to_one_folder_are_all_complete(log, tmp_path, suffix):
+    """Two writers at once (threads), each saving its own log to its own file and to one
+    shared file of the same folder, over and over: no collision of temporary names, every
+    file complete, the shared file one writer's table with that writer's sidecar, nothing
+    temporary left."""
+    import threading
+
+    logs = {"a": _tagged(log, "a", len(log) - 7), "b": _tagged(log, "b", len(log) // 2)}
+    shared = tmp_path / f"shared{suffix}"
+    barrier, errors = threading.Barrier(2), []
+
+    def writer(tag):
+        try:
+            barrier.wait()
+            for _ in range(12):
+                save_log(logs[tag], shared)
+                save_log(logs[tag], tmp_path / f"own_{tag}{suffix}")
+        except BaseException as exc:          # noqa: BLE001 - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=writer, args=(t,)) for t in logs]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert errors == []
+    for tag, want in logs.items():
+        back = load_log(tmp_path / f"own_{tag}{suffix}")
+        assert back.meta["writer"] == tag and len(back) == len(want)
+        assert np.allclose(back.data.to_numpy(float), want.data.to_numpy(float), rtol=1e-8,
+                           equal_nan=True)
+    back = load_log(shared)
+    assert len(back) == len(logs[back.meta["writer"]])      # a consistent pair
+    assert _left_temporaries(tmp_path) == []
+
+
+def test_a_failed_save_leaves_the_previous_log_intact(log, tmp_path, monkeypatch):
+    """A table write that fails half-way, or a sidecar value JSON cannot hold, leaves the
+    previous log and sidecar as they were, and no temporary file."""
+    import pandas as pd
+
+    path = save_log(_tagged(log, "old", len(log)), tmp_path / "run.parquet")
+    before = (path.read_bytes(), sidecar_path(path).read_bytes())
+
+    def half_then_fail(self, tmp, **kw):
+        with open(tmp, "wb") as fh:
+            fh.write(b"PAR1 half a table")
+        raise OSError("disk full")
+
+    with monkeypatch.context() as m:
+        m.setattr(pd.DataFrame, "to_parquet", half_then_fail)
+        with pytest.raises(OSError, match="disk full"):
+            save_log(_tagged(log, "new", 20), path)
+    assert (path.read_bytes(), sidecar_path(path).read_bytes()) == before
+    with pytest.raises(TypeError, match="not JSON serialisable"):
+        save_log(FlightLog(log.data.iloc[:20], {**log.meta, "writer": object()}), path)
+    assert (path.read_bytes(), sidecar_path(path).read_bytes()) == before
+    assert load_log(path).meta["writer"] == "old" and len(load_log(path)) == len(log)
+    assert _left_temporaries(tmp_path) == []
+
+
 def test_write_text_atomic_gives_the_umask_permissions_not_0600(tmp_path):
     """``--json`` results are written through ``logs.write_text_atomic`` (one function,
     :mod:`pinnvs.atomic`): the file gets the user's usual permissions (mkstemp alone leaves
