@@ -36,7 +36,7 @@ from .symbolic import Laurent, cross, laurent_from_casadi, matmul, matvec, trans
 __all__ = [
     "interaction_rows", "second_order_entries", "quadratic_form", "pixel_motion",
     "interaction_matrix", "second_order_terms", "pixel_velocity", "pixel_acceleration",
-    "project", "level_camera_pixels", "world_to_camera", "marker_corners_world", "depth_on_plane",
+    "project", "level_camera_pixels", "level_camera_pixels_batch", "world_to_camera", "marker_corners_world", "depth_on_plane",
     "camera_twist",
     "simulate_static_point_pixels", "derive_symbolic", "SymbolicCameraModel",
     "PAPER_EQ7", "paper_second_order_terms", "compare_with_paper", "paper_errata",
@@ -204,8 +204,10 @@ def project(P_cam, f) -> np.ndarray:
     return f * P[..., :2] / P[..., 2:3]
 
 
-def level_camera_pixels(uv_px, R_world_body, f_px: float, R_body_cam=None) -> np.ndarray:
-    """Pixels ``(n, 2)`` [px] the points seen at ``uv_px (n, 2)`` would have in a *level camera*.
+def level_camera_pixels_batch(uv_px, R_world_body, f_px: float, R_body_cam=None) -> np.ndarray:
+    """Pixels ``(K, n, 2)`` [px] the points seen at ``uv_px (K, n, 2)`` in ``K`` frames, with the
+    attitudes ``R_world_body (K, 3, 3)``, would have in a *level camera* (NaN for a ray above
+    its horizon).
 
     The level camera is the body camera's mount turned by the body's yaw only:
     ``R_wv = Rz(psi) R_bc`` (no roll, no pitch). A pixel's ray ``d_c = (u/f, v/f, 1)`` is
@@ -213,20 +215,37 @@ def level_camera_pixels(uv_px, R_world_body, f_px: float, R_body_cam=None) -> np
     with the same ``f``. This is the "virtual camera" of image-based visual servoing that makes
     Eq. 10's camera (which translates but does not turn) hold for a camera fixed to a tilting
     body. The mount's 6 cm lever arm is neglected (a 0.02 % depth change at 4 m).
-
-    Raises ValueError where a ray points above the level camera's horizon.
     """
     from .frames import R_BODY_CAM_NOMINAL
 
     R = np.asarray(R_world_body, dtype=float)
-    psi = np.arctan2(R[1, 0], R[0, 0])
+    psi = np.arctan2(R[:, 1, 0], R[:, 0, 0])
     c, s = np.cos(psi), np.sin(psi)
-    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    Rz = np.zeros_like(R)
+    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
     Rbc = np.asarray(R_BODY_CAM_NOMINAL if R_body_cam is None else R_body_cam, dtype=float)
-    M = Rbc.T @ Rz.T @ R @ Rbc                  # camera rays -> level-camera rays
-    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
-    rays = np.column_stack([uv / f_px, np.ones(len(uv))])
-    return project(rays @ M.T, f_px).reshape(-1, 2)
+    M = Rbc.T[None] @ np.transpose(Rz, (0, 2, 1)) @ R @ Rbc[None]   # camera -> level rays
+    uv = np.asarray(uv_px, dtype=float)
+    rays = np.concatenate([uv / f_px, np.ones(uv.shape[:-1] + (1,))], axis=-1)
+    lv = np.einsum("kij,knj->kni", M, rays)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = f_px * lv[..., :2] / lv[..., 2:3]
+    out[lv[..., 2] <= 0] = np.nan
+    return out
+
+
+def level_camera_pixels(uv_px, R_world_body, f_px: float, R_body_cam=None) -> np.ndarray:
+    """Pixels ``(n, 2)`` [px] the points seen at ``uv_px (n, 2)`` would have in a *level camera*
+    (one frame of :func:`level_camera_pixels_batch`, where the level camera is defined).
+
+    Raises ValueError where a ray points above the level camera's horizon.
+    """
+    uv = np.asarray(uv_px, dtype=float).reshape(1, -1, 2)
+    out = level_camera_pixels_batch(uv, np.asarray(R_world_body, dtype=float)[None], f_px,
+                                    R_body_cam)[0]
+    if np.isnan(out).any() and not np.isnan(uv).any():
+        raise ValueError("a point is behind the camera (Z_c <= 0)")
+    return out
 
 
 def world_to_camera(P_world, R_wb, p_world, R_bc=None, t_bc=None) -> np.ndarray:

@@ -83,6 +83,7 @@ import warnings
 import numpy as np
 
 from .augmented import StateLayout
+from .camera import level_camera_pixels, level_camera_pixels_batch
 from .control.base import Observation
 from .frames import R_BODY_CAM_NOMINAL, quat_to_rotmat, rotmat_to_euler
 from .params import TABLE_I, MultirotorParams
@@ -311,7 +312,6 @@ class ADVSStateEstimator:
         n = self.layout.n_points
         if not self.level_camera:
             return uv[:n].reshape(-1).copy()
-        from .camera import level_camera_pixels
         try:
             return level_camera_pixels(uv[:n], self._R_at(image_t - self.image_latency_s),
                                        self.f_used_px,
@@ -492,25 +492,8 @@ def attitude_at(t_ticks: np.ndarray, q_ticks: np.ndarray, t: np.ndarray) -> np.n
     return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
-def level_pixels_batch(uv_px: np.ndarray, R_world_body: np.ndarray, f_px: float,
-                       R_body_cam=R_BODY_CAM_NOMINAL) -> np.ndarray:
-    """:func:`pinnvs.camera.level_camera_pixels` for ``K`` frames at once: ``uv_px (K, n, 2)``
-    [px] seen with attitudes ``R_world_body (K, 3, 3)`` -> ``(K, n, 2)`` [px] (NaN for a ray
-    above the level camera's horizon)."""
-    R = np.asarray(R_world_body, dtype=float)
-    psi = np.arctan2(R[:, 1, 0], R[:, 0, 0])
-    c, s = np.cos(psi), np.sin(psi)
-    Rz = np.zeros_like(R)
-    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
-    Rbc = np.asarray(R_body_cam, dtype=float)
-    M = Rbc.T[None] @ np.transpose(Rz, (0, 2, 1)) @ R @ Rbc[None]
-    uv = np.asarray(uv_px, dtype=float)
-    rays = np.concatenate([uv / f_px, np.ones(uv.shape[:-1] + (1,))], axis=-1)
-    lv = np.einsum("kij,knj->kni", M, rays)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = f_px * lv[..., :2] / lv[..., 2:3]
-    out[lv[..., 2] <= 0] = np.nan
-    return out
+#: the batched level camera (:func:`pinnvs.camera.level_camera_pixels_batch`), by its older name
+level_pixels_batch = level_camera_pixels_batch
 
 
 #: the latencies :func:`estimate_image_latency_s` tries [s]
