@@ -45,10 +45,12 @@ from .replay import TorchReplay
 from .mlp import Affine, init_layers, layers_to_numpy, layers_to_torch, mlp_forward, \
     mlp_forward_tangent, mlp_jacobian
 
-__all__ = ["PINNConfig", "PINN", "DataDrivenNet", "RESIDUALS"]
+__all__ = ["PINNConfig", "PINN", "DataDrivenNet", "RESIDUALS", "FEATURES", "yaw_frame_inputs",
+           "yaw_frame_jacobian"]
 
 RESIDUALS = ("flow", "printed")
 DATA_SCALES = ("rate", "residual")
+FEATURES = ("raw", "yaw_frame")
 
 
 @dataclass(frozen=True)
@@ -78,6 +80,10 @@ class PINNConfig(TrainingSettings):
             one-step residual on D: its noise and unmodelled effects).
         loss_scale: the per-component scale of the physics residual (:meth:`PINN._loss_scale`):
             ``"P"`` (the nominal rates' spread over P) or ``"D"`` (over D's rows).
+        features: what the network is fed (:func:`yaw_frame_inputs`): ``"raw"`` (``eta`` and
+            ``u`` as they are, the paper's ``Phi(T, eta, u)``) or ``"yaw_frame"`` (``psi`` as
+            ``(cos psi, sin psi)`` and the horizontal force turned into the yaw frame; the same
+            information, a change of coordinates).
     """
 
     max_iter: int = 2000
@@ -89,8 +95,11 @@ class PINNConfig(TrainingSettings):
     use_physics: bool = True
     data_scale: str = "residual"
     loss_scale: str = "D"
+    features: str = "raw"
 
     def __post_init__(self):
+        if self.features not in FEATURES:
+            raise ValueError(f"features must be one of {FEATURES}, got {self.features!r}")
         if self.loss_scale not in ("P", "D"):
             raise ValueError(f"loss_scale must be 'P' or 'D', got {self.loss_scale!r}")
         if self.data_scale not in DATA_SCALES:
@@ -143,11 +152,19 @@ class _FlowNet(LearnedModel):
         self.data_scale = self.loss_scale = None
 
     # --- the model, once, on the backend shim --------------------------------------------------
+    def feature_inputs(self, eta, u):
+        """``(eta, u)`` as the network is fed them, before scaling (``config.features``)."""
+        if self.config.features == "yaw_frame":
+            return yaw_frame_inputs(eta, u, self.layout)
+        return eta, u
+
     def features(self, T, eta, u):
-        """Network input ``[T / T_scale, (eta - m) / s, (u - m_u) / s_u]``, any backend."""
+        """Network input ``[T / T_scale, (g_eta - m) / s, (g_u - m_u) / s_u]`` with
+        ``g = feature_inputs(eta, u)``, any backend."""
         be = backend_of(eta, u)
-        return be.concat([t_column(be, T, eta) * (1.0 / self.T_scale), self.in_eta.to_unit(eta),
-                          self.in_u.to_unit(u)])
+        ge, gu = self.feature_inputs(eta, u)
+        return be.concat([t_column(be, T, eta) * (1.0 / self.T_scale), self.in_eta.to_unit(ge),
+                          self.in_u.to_unit(gu)])
 
     def _layers_for(self, x):
         be = backend_of(x)
@@ -187,26 +204,36 @@ class _FlowNet(LearnedModel):
         """Batched ``A = dPhi/deta``, ``B = dPhi/du`` in closed form from the weights (NumPy).
 
         ``A = I + T diag(s) J_eta diag(1 / s_eta)``, ``B = T diag(s) J_u diag(1 / s_u)`` with
-        ``J = dN/dz`` of :func:`~pinnvs.learn.mlp.mlp_jacobian`; equal to CasADi's (tested).
+        ``J = dN/dz`` of :func:`~pinnvs.learn.mlp.mlp_jacobian` (times the features' own
+        Jacobian, :func:`yaw_frame_jacobian`, for ``features="yaw_frame"``); equal to
+        CasADi's (tested).
         """
         self._require_fitted()
         eta = np.atleast_2d(np.asarray(eta, dtype=float))
         u = np.atleast_2d(np.asarray(u, dtype=float))
         _, J = mlp_jacobian(self.layers, self.features(float(T), eta, u))
         nx = self.layout.size
+        ne = self.in_eta.scale.shape[0]
         s = self.out.scale[None, :, None] * float(T)
-        A = s * J[:, :, 1:1 + nx] / self.in_eta.scale[None, None, :]
+        Je = J[:, :, 1:1 + ne] / self.in_eta.scale[None, None, :]
+        Ju = J[:, :, 1 + ne:] / self.in_u.scale[None, None, :]
+        if self.config.features == "yaw_frame":
+            G = yaw_frame_jacobian(eta, u, self.layout)          # (N, ne + nu, nx + nu)
+            Jz = np.concatenate([Je, Ju], axis=2) @ G
+            Je, Ju = Jz[:, :, :nx], Jz[:, :, nx:]
+        A = s * Je
         A += np.eye(nx)[None]
-        B = s * J[:, :, 1 + nx:] / self.in_u.scale[None, None, :]
+        B = s * Ju
         return A, B
 
     # --- training ----------------------------------------------------------------------------
     def _fit_scalings(self, P, D):
-        eta = [s.eta for s in (P, D) if s is not None]
-        u = [s.u for s in (P, D) if s is not None]
+        eta = np.concatenate([np.asarray(s.eta, float) for s in (P, D) if s is not None])
+        u = np.concatenate([np.asarray(s.u, float) for s in (P, D) if s is not None])
         T = [np.asarray(s.T_s) for s in (P, D) if s is not None]
-        self.in_eta = Affine.fit(np.concatenate(eta), floor=1e-3)
-        self.in_u = Affine.fit(np.concatenate(u), floor=1e-3)
+        ge, gu = self.feature_inputs(eta, u)
+        self.in_eta = Affine.fit(ge, floor=1e-3)
+        self.in_u = Affine.fit(gu, floor=1e-3)
         self.T_scale = float(max(t.max() for t in T))
         if P is not None and self.config.use_physics:
             rate = _physics_rate_numpy(P)
@@ -286,7 +313,7 @@ class _FlowNet(LearnedModel):
         torch.set_num_threads(cfg.threads)
         try:
             self._fit_scalings(physics, data)
-            sizes = (1 + nx + self.n_inputs,) + tuple(int(h) for h in cfg.hidden) + (nx,)
+            sizes = (1 + self.in_eta.scale.shape[0] + self.n_inputs,) + tuple(int(h) for h in cfg.hidden) + (nx,)
             layers = init_layers(sizes, cfg.seed, dtype, cfg.final_scale)
             params = [p for wb in layers for p in wb]
             loss_fn = self._loss_fn(layers, physics, data, dtype)
@@ -387,6 +414,54 @@ class DataDrivenNet(_FlowNet):
 
         super().__init__(replace(config or PINNConfig(), use_physics=False, data_weight=1.0),
                          n_points)
+
+
+# --- the network's inputs in the yaw frame ---------------------------------------------------
+def yaw_frame_inputs(eta, u, layout):
+    """``(g_eta, g_u)``: the state with ``psi`` replaced by ``(cos psi, sin psi)`` (``4n + 9``
+    components) and the input with the world-frame horizontal force ``(u_x, u_y)`` turned into
+    the yaw frame, ``R_z(psi)^T [u_x, u_y]`` (any backend).
+
+    The nominal model's pixel accelerations take the force as ``R_z(psi)^T u / m`` (the level
+    camera turns with the yaw, Eq. 10 with the virtual camera of :mod:`pinnvs.measured`): fed
+    ``psi`` and the world force, a tanh network has to build that product of a trigonometric
+    function and an input over the whole circle of yaw, and fits its derivative ``B`` badly
+    (the horizontal-force columns 86 % off on a physics-only PINN). In these coordinates the
+    pixels' response to the force is the same at every yaw. A change of coordinates, not of
+    the model: ``Phi`` is still a function of ``(T, eta, u)`` only, ``Phi(0) = eta``.
+    """
+    be = backend_of(eta, u)
+    e, v = be.split(eta), be.split(u)
+    k = layout.euler.start + 2
+    c, s = be.cos(e[k]), be.sin(e[k])
+    ge = e[:k] + [c, s] + e[k + 1:]
+    gu = [v[0], c * v[1] + s * v[2], c * v[2] - s * v[1]] + v[3:]
+    return be.stack(ge), be.stack(gu)
+
+
+def yaw_frame_jacobian(eta, u, layout) -> np.ndarray:
+    """``d(g_eta, g_u) / d(eta, u)`` of :func:`yaw_frame_inputs`, batched (NumPy):
+    ``(N, 4n+9 + 6, 4n+8 + 6)``."""
+    eta = np.atleast_2d(np.asarray(eta, float))
+    u = np.atleast_2d(np.asarray(u, float))
+    N, nx = eta.shape
+    nu = u.shape[1]
+    k = layout.euler.start + 2
+    c, s = np.cos(eta[:, k]), np.sin(eta[:, k])
+    G = np.zeros((N, nx + 1 + nu, nx + nu))
+    rows = np.r_[0:k, k + 2:nx + 1]              # the state components that pass through
+    cols = np.r_[0:k, k + 1:nx]
+    G[:, rows, cols] = 1.0
+    G[:, k, k], G[:, k + 1, k] = -s, c            # d(cos psi, sin psi)/d psi
+    j = nx + 1                                    # the first input row
+    G[:, j, nx] = 1.0                             # u_z
+    ux, uy = u[:, 1], u[:, 2]
+    G[:, j + 1, nx + 1], G[:, j + 1, nx + 2] = c, s
+    G[:, j + 2, nx + 1], G[:, j + 2, nx + 2] = -s, c
+    G[:, j + 1, k] = -s * ux + c * uy             # d/d psi of the turned force
+    G[:, j + 2, k] = -c * ux - s * uy
+    G[:, j + 3:, nx + 3:] = np.eye(nu - 3)[None]
+    return G
 
 
 # --- the physics the loss enforces: one nominal model a group of P ---------------------------

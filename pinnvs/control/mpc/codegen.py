@@ -557,6 +557,8 @@ def _kernel_for(model, T_s: float):
     if lib is None or dgemm is None:
         return None
     if isinstance(model, (PINN, DataDrivenNet)):
+        if getattr(model.config, "features", "raw") != "raw":
+            return None          # the C kernel feeds the network eta and u as they are
         return _FlowNetKernel(model, T_s, lib, dgemm)
     if isinstance(model, KNODE):
         return _KNODEKernel(model, T_s, lib, dgemm)
