@@ -157,3 +157,58 @@ def test_adaptive_mpc_estimates_thrust_scale_and_tracks():
     lo0, hi0 = input_bounds(ctrl.params0)
     assert np.all(u[:, 0] >= 0) and np.all(u <= np.maximum(hi, hi0) + 1e-9)
     assert np.all(u >= np.minimum(lo, lo0) - 1e-9)
+
+
+@pytest.mark.parametrize("kind", ["paper", "full"])
+def test_adapted_model_is_the_nominal_model_at_its_estimates(kind):
+    """The family-built model at an estimated mass and focal length gives the nominal
+    model's own flow map and Jacobians (its CasADi graph with those constants)."""
+    from dataclasses import replace
+
+    from pinnvs.augmented import square_marker_corners, state_from_pose
+    from pinnvs.control.mpc.adaptive import AdaptedNominalModel, NominalFamily
+    from pinnvs.control.mpc.problem import hover_input
+    from pinnvs.params import TABLE_I
+
+    T = 0.02
+    fam = NominalFamily.of(kind, TABLE_I, T)
+    m, f = 1.73, 231.0
+    adapted = AdaptedNominalModel(fam, m, f)
+    plain = NominalADVSModel(kind, params=replace(TABLE_I, mass_kg=m), f_px=f)
+    rng = np.random.default_rng(4)
+    eta = np.stack([state_from_pose([*rng.uniform(-0.5, 0.5, 2), rng.uniform(2, 5)],
+                                    [*rng.uniform(-0.4, 0.4, 2), 0.1],
+                                    list(rng.uniform(-0.1, 0.1, 3)), [0.05, -0.02, 0.1],
+                                    square_marker_corners(), f_px=f) for _ in range(5)])
+    u = hover_input(replace(TABLE_I, mass_kg=m)) + rng.normal(0, 0.3, (5, 6))
+    F, A, B = adapted.step_and_linearize(eta, u, T)
+    assert np.allclose(F, plain.step(eta, u, T), rtol=1e-12, atol=1e-9)
+    A0, B0 = plain.linearize(eta, u, T)
+    assert np.allclose(A, A0, rtol=1e-10, atol=1e-9) and np.allclose(B, B0, rtol=1e-10, atol=1e-12)
+    Fc = np.stack([np.asarray(adapted.casadi_function(T)(e, uu)).ravel() for e, uu in zip(eta, u)])
+    assert np.allclose(Fc, F, rtol=1e-12, atol=1e-9)
+    # a mass that changes the flow map: the estimate is used, not the family's vehicle
+    assert not np.allclose(AdaptedNominalModel(fam, 1.5, f).step_and_linearize(eta, u, T)[0], F)
+
+
+def test_a_rebuild_to_a_new_estimate_traces_and_compiles_nothing(monkeypatch):
+    """What does not change between rebuilds (the parametrised graph and its compiled
+    derivatives) is made once: a rebuild to new estimates calls neither the C compiler nor the
+    Python flow map on symbols, and the new problem's model has the new parameters."""
+    import pinnvs.augmented as augmented
+    from pinnvs.control.mpc import codegen
+
+    ctrl = AdaptiveMPCController()
+    assert ctrl.solver.derivs.backend == "model"          # the family's compiled derivatives
+    built, traced = [], []
+    real_build, real_flow = codegen._build, augmented.flow_map
+    monkeypatch.setattr(codegen, "_build", lambda *a, **k: built.append(a[2]) or real_build(*a, **k))
+    monkeypatch.setattr(augmented, "flow_map",
+                        lambda *a, **k: traced.append(1) or real_flow(*a, **k))
+    f0 = ctrl.model.f_px
+    for i, m in enumerate((1.62, 1.71, 1.84)):
+        ctrl._rebuild(m, f0 * (1 + 0.05 * (i + 1)))
+        assert ctrl.problem.params.mass_kg == pytest.approx(m, rel=ctrl.tol)
+        assert ctrl.model.f_px == pytest.approx(f0 * (1 + 0.05 * (i + 1)), rel=ctrl.tol)
+    assert built == [] and traced == [] and ctrl.counters["rebuilds"] == 3
+    assert AdaptiveMPCController()._family is ctrl._family     # one family per process

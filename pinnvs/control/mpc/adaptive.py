@@ -16,12 +16,17 @@ parameters are **estimated online by recursive least squares with forgetting**
   accepted on the target, never one coasted or made from the marker with the nominal ``f``).
 
 **Re-parametrisation.** When an estimate moves by more than ``tol`` (relative) from the one the
-MPC's model was built with, the model (:class:`~pinnvs.learn.base.NominalADVSModel` with
+MPC's model was built with, the model (:class:`AdaptedNominalModel`: the nominal model with
 ``mass_kg = 1 / theta_m``, ``f_px = f``), its problem and its solver are rebuilt, and kept in
-a cache keyed by the estimates rounded to ``tol`` (the compiled derivatives are cached on disk
-by the model's hash too). The nominal model's parameters enter CasADi as constants, so a
-CasADi parameter would mean changing :mod:`.problem`; a cached rebuild is the smaller change.
-The rebuilds' time is part of the per-tick latency (counted in ``counters["rebuilds"]``).
+a cache keyed by the estimates rounded to ``tol``. What does not change between rebuilds is
+made once (:class:`NominalFamily`, per model kind, vehicle and step): the CasADi graph of the
+flow map with the two parameters as inputs, ``F(eta, u, [m, f])``, and its stage derivatives
+compiled to C. A rebuild then only puts the estimates into that graph (a copy with constants,
+under a millisecond) and builds the problem and solver around it: no graph is traced from
+Python and nothing is compiled (before this, each new estimate traced the RK4 graph and
+compiled a new C library: about 1.8 s; now about 0.01 s). The problem still sees a model with
+constant parameters, so :mod:`.problem` and the solvers are unchanged. The rebuilds' time is
+part of the per-tick latency (counted in ``counters["rebuilds"]``).
 
 **The modelling error as a disturbance constraint.** The adapted model's one-step residual in
 the servoed coordinates (:func:`~.tube.servo_coordinates`) is tracked online as a bound that
@@ -38,6 +43,7 @@ from dataclasses import replace
 import numpy as np
 
 from ...learn.base import NominalADVSModel
+from ...params import TABLE_I
 from ..base import Command, Observation
 from .controller import NMPCController
 from .ipopt import IpoptSolver
@@ -45,7 +51,128 @@ from .problem import MPCProblem
 from .rti import RTISolver
 from .tube import ancillary_gain, servo_coordinates, tightened_bounds, tube_bound
 
-__all__ = ["RecursiveLeastSquares", "marker_side_px", "AdaptiveMPCController"]
+__all__ = ["RecursiveLeastSquares", "marker_side_px", "NominalFamily", "AdaptedNominalModel",
+           "AdaptiveMPCController"]
+
+
+class NominalFamily:
+    """The nominal flow map ``F_ADVS(T_s, eta, u)`` (Eq. 15) of every vehicle mass and focal
+    length, built once: ``F(eta, u, p)`` with ``p = [mass_kg [kg], f_px [px]]`` as an input
+    (a CasADi ``SX`` function) and its stage derivatives ``(F, JT)`` compiled to C
+    (:func:`~.codegen.compiled_function`; CasADi's virtual machine without a compiler).
+
+    Args:
+        model_kind, n_points, rk4_steps_per_s: as :class:`~pinnvs.learn.base.NominalADVSModel`;
+        params: the vehicle (every field but the mass is fixed); T_s: the step [s].
+
+    Use :meth:`of` (one family per arguments, kept for the process).
+    """
+
+    _made: dict = {}
+
+    @classmethod
+    def of(cls, model_kind: str, params, T_s: float, n_points: int = 4,
+           rk4_steps_per_s: float = 200.0) -> "NominalFamily":
+        key = (model_kind, replace(params, mass_kg=1.0), float(T_s), int(n_points),
+               float(rk4_steps_per_s))
+        fam = cls._made.get(key)
+        if fam is None:
+            fam = cls._made[key] = cls(model_kind, params, T_s, n_points, rk4_steps_per_s)
+        return fam
+
+    def __init__(self, model_kind: str, params, T_s: float, n_points: int = 4,
+                 rk4_steps_per_s: float = 200.0):
+        import casadi as ca
+
+        from ...augmented import flow_map
+        from .codegen import compiled_function
+
+        shape = NominalADVSModel(model_kind, n_points, params, rk4_steps_per_s=rk4_steps_per_s)
+        nx, nu = shape.layout.size, shape.n_inputs
+        self.model_kind, self.params, self.T_s = model_kind, params, float(T_s)
+        self.nx, self.nu = nx, nu
+        eta, u, p = ca.SX.sym("eta", nx), ca.SX.sym("u", nu), ca.SX.sym("p", 2)
+        y = flow_map(self.T_s, eta, u, model=model_kind, steps=shape.rk4_steps(self.T_s),
+                     n_points=n_points, params=replace(params, mass_kg=p[0]), f_px=p[1])
+        self.F = ca.Function("F_nominal_family", [eta, u, p], [y], ["eta", "u", "p"],
+                             ["eta_next"])
+        JT = ca.densify(ca.jacobian(y, ca.vertcat(eta, u)).T)      # (nx+nu, nx): NumPy J rows
+        name = "fj_nominal_family_" + "".join(c if c.isalnum() else "_" for c in model_kind)
+        stage, self.backend = compiled_function(
+            ca.Function(name, [eta, u, p], [y, JT], ["eta", "u", "p"], ["F", "JT"]))
+        self._stage = stage          # mapped over N stages: p rides along, one column each
+        self._maps: dict[int, object] = {}
+
+    def function(self, mass_kg: float, f_px: float, name: str):
+        """``casadi.Function`` ``(eta, u) -> eta_next`` of one vehicle: the family's graph
+        with the parameters as constants (a copy of the graph, no tracing)."""
+        import casadi as ca
+
+        eta, u = ca.SX.sym("eta", self.nx), ca.SX.sym("u", self.nu)
+        return ca.Function(name, [eta, u], [self.F(eta, u, ca.DM([mass_kg, f_px]))],
+                           ["eta", "u"], ["eta_next"])
+
+    def derivatives(self, eta: np.ndarray, u: np.ndarray, mass_kg: float, f_px: float):
+        """``F (N, nx)`` and ``J = [dF/deta, dF/du] (N, nx, nx+nu)`` of one vehicle at
+        ``eta (N, nx)``, ``u (N, nu)``, one compiled call over the ``N`` stages."""
+        eta = np.ascontiguousarray(eta, dtype=float)
+        u = np.ascontiguousarray(u, dtype=float)
+        N = eta.shape[0]
+        f = self._maps.get(N)
+        if f is None:
+            f = self._maps[N] = self._stage.map(N)
+        P = np.empty((N, 2))
+        P[:] = (mass_kg, f_px)
+        Fo = np.empty((N, self.nx))
+        Jo = np.empty((N, self.nx, self.nx + self.nu))
+        buf, ev = f.buffer()
+        for i, a in enumerate((eta, u, P)):
+            buf.set_arg(i, memoryview(a))
+        buf.set_res(0, memoryview(Fo))
+        buf.set_res(1, memoryview(Jo))
+        ev()
+        return Fo, Jo
+
+
+class AdaptedNominalModel(NominalADVSModel):
+    """The nominal model at an estimated mass and focal length whose CasADi function and
+    Jacobians at the family's step come from a :class:`NominalFamily` (built once), so that
+    making one costs no tracing and no compile. Other steps: the nominal model's own paths.
+
+    Args:
+        family: the :class:`NominalFamily` (its model kind, vehicle and step);
+        mass_kg: m [kg]; f_px: f [px].
+    """
+
+    def __init__(self, family: NominalFamily, mass_kg: float, f_px: float,
+                 n_points: int = 4, rk4_steps_per_s: float = 200.0):
+        super().__init__(family.model_kind, n_points, replace(family.params, mass_kg=mass_kg),
+                         f_px, rk4_steps_per_s)
+        self.family = family
+
+    def _ours(self, T: float) -> bool:
+        return float(T) == self.family.T_s
+
+    def _build_casadi_function(self, T: float):
+        if self._ours(T):
+            from ...learn.base import _casadi_name
+
+            return self.family.function(self.params.mass_kg, self.f_px,
+                                        _casadi_name("F", self.name))
+        return super()._build_casadi_function(T)
+
+    def step_and_linearize(self, eta, u, T: float):
+        """``(F, A, B)`` at ``(eta (N, nx), u (N, nu))`` in one compiled call."""
+        if not self._ours(T):
+            return (np.asarray(self.step(eta, u, T), dtype=float), *super().linearize(eta, u, T))
+        F, J = self.family.derivatives(eta, u, self.params.mass_kg, self.f_px)
+        return F, J[:, :, :self.layout.size], J[:, :, self.layout.size:]
+
+    def linearize(self, eta, u, T: float) -> tuple[np.ndarray, np.ndarray]:
+        if not self._ours(T):
+            return super().linearize(eta, u, T)
+        _, A, B = self.step_and_linearize(np.atleast_2d(eta), np.atleast_2d(u), T)
+        return A, B
 
 
 class RecursiveLeastSquares:
@@ -116,7 +243,11 @@ class AdaptiveMPCController(NMPCController):
                  adapt=("mass", "focal"), derotate_with_estimate: bool = False, **kw):
         if "model" in kw:
             raise ValueError("AdaptiveMPCController builds its own nominal model (model_kind)")
-        super().__init__(model=NominalADVSModel(model_kind), derivatives=derivatives, **kw)
+        params0 = (kw.get("problem_kw") or {}).get("params", TABLE_I)
+        self._family = NominalFamily.of(model_kind, params0, 1.0 / float(kw.get("rate_hz", 50.0)))
+        super().__init__(model=AdaptedNominalModel(self._family, params0.mass_kg,
+                                                   params0.camera.f_px),
+                         derivatives=derivatives, **kw)
         self.model_kind, self.derivatives = model_kind, derivatives
         bad = set(adapt) - {"mass", "focal"}
         if bad:
@@ -175,7 +306,7 @@ class AdaptiveMPCController(NMPCController):
         if key not in self._cache:
             m_q, f_q = math.exp(key[0] * self.tol), math.exp(key[1] * self.tol)
             prm = replace(self.params0, mass_kg=m_q)
-            model = NominalADVSModel(self.model_kind, params=prm, f_px=f_q)
+            model = AdaptedNominalModel(self._family, m_q, f_q)
             problem = MPCProblem(model, T_s=1.0 / self.rate_hz, N=self._N0, params=prm,
                                  camera=self.problem.camera, **self._problem_kw)
             solver = (IpoptSolver(problem) if self._solver_kind == "ipopt"
