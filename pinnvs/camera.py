@@ -36,7 +36,8 @@ from .symbolic import Laurent, cross, laurent_from_casadi, matmul, matvec, trans
 __all__ = [
     "interaction_rows", "second_order_entries", "quadratic_form", "pixel_motion",
     "interaction_matrix", "second_order_terms", "pixel_velocity", "pixel_acceleration",
-    "project", "level_camera_pixels", "level_camera_pixels_batch", "world_to_camera", "marker_corners_world", "depth_on_plane",
+    "project", "level_camera_pixels", "level_camera_pixels_batch",
+    "world_to_camera", "marker_corners_world", "depth_on_plane",
     "camera_twist",
     "simulate_static_point_pixels", "derive_symbolic", "SymbolicCameraModel",
     "PAPER_EQ7", "paper_second_order_terms", "compare_with_paper", "paper_errata",
@@ -224,10 +225,10 @@ def level_camera_pixels_batch(uv_px, R_world_body, f_px: float, R_body_cam=None)
     Rz = np.zeros_like(R)
     Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
     Rbc = np.asarray(R_BODY_CAM_NOMINAL if R_body_cam is None else R_body_cam, dtype=float)
-    M = Rbc.T[None] @ np.transpose(Rz, (0, 2, 1)) @ R @ Rbc[None]   # camera -> level rays
+    M = Rbc.T @ (np.swapaxes(Rz, 1, 2) @ R) @ Rbc        # camera -> level-camera rays
     uv = np.asarray(uv_px, dtype=float)
     rays = np.concatenate([uv / f_px, np.ones(uv.shape[:-1] + (1,))], axis=-1)
-    lv = np.einsum("kij,knj->kni", M, rays)
+    lv = rays @ np.swapaxes(M, 1, 2)
     with np.errstate(divide="ignore", invalid="ignore"):
         out = f_px * lv[..., :2] / lv[..., 2:3]
     out[lv[..., 2] <= 0] = np.nan

@@ -13,28 +13,39 @@ How each part of ``eta`` is measured (choices of ours; the paper does not say):
 * ``h`` [m], the height of the **camera** above the target plane (the marker's plane), from the
   range sensor with attitude correction: the sensor at ``t_br`` (body) reads ``rho`` along
   body ``-z``, so the camera at ``t_bc`` is ``h = rho R_zz + (R (t_bc - t_br))_z`` above the
-  point the ray hits (``R`` = ``R_world_body`` of the estimate). The ray's footprint is seen by
-  the camera at the pixel of ``X_c = R_bc^T (t_br - t_bc - rho e_z)`` (independent of the
-  attitude, and near the image centre, so the test below barely depends on the focal length).
-  A reading counts as the target plane's when it agrees within ``h_gate_m`` (0.08 m) with
-  the height predicted from the last accepted one (the trapezoid of ``h_dot`` since): the
-  ground lies 0.30 m below the marker plane, so a ray that passes beside the target is
-  refused, while the vehicle's wobble over the plate keeps its readings (the chassis, 4.4 cm
-  below the plate on a 4 cm strip, passes the gate: an error we accept). With no prediction to
-  compare with (the start, or after a long coast) a reading is accepted only when its
-  footprint pixel lies inside the white plate around the marker (``target_side_m``, 0.60 m:
-  the 0.62 m plate less a centimetre a side, scaled from the marker's corners in the image)
-  or the marker is not in view to tell. A refused reading (or none) makes ``h`` **coast**:
-  the prediction (``"coast"``), for at most ``h_coast_s`` (1 s) after the last accepted
-  reading. Beyond that, or with no range at all (NaN: no return within 40 m),
-  ``h`` comes from the marker (``"marker"``): each corner's ray ``R_wc (u/f, v/f, 1)`` meets
-  the plane ``h`` below the camera at ``h g_i`` with ``g_i = d_i / (-d_iz)``, and the known
-  side ``s`` gives ``h = 4 s / sum_i |g_i - g_(i+1)|``, exact for a calibrated camera and a
-  perfect attitude but off by the focal length's error (``h f_nominal / f_true``: 3.3 times
-  at the 70 % miscalibration). No range, no recent reading and no marker: ``h`` is NaN
-  (``"none"``). ``h_source="marker"`` always uses the marker. :attr:`ADVSStateEstimator.h_source`
-  says which one gave each sample (a data set should not pair samples across a change of
-  source: :func:`advs_states_from_log` returns it).
+  point the ray hits (``R`` = ``R_world_body`` of the estimate). Which surface the ray hit is
+  told by where its footprint lies on the marker, in the latest frame that showed the marker
+  (at most ``marker_memory_s``, 0.1 s, old): :func:`range_footprint_px` sees the footprint
+  with the attitude at that frame's capture time, and :func:`marker_coords` places it in
+  marker sides from the marker's centre through the corners' homography (no focal length
+  needed). Beside the 0.62 m plate the ray meets the AGV's wheels (14 cm lower) or the
+  ground (30 cm lower), both farther, so a wrong surface only ever reads ``h`` too high. The
+  rules, with ``w = max(|a|, |b|)``:
+
+  - ``w <= on_marker_half_side`` (0.3: 15 cm of the 0.5 m marker, room for an unknown camera
+    tilt of 0.03 rad, 0.22 sides at 3.6 m): on the marker, accepted;
+  - up to the plate's edge (``target_side_m / 2``, 0.30 m, 0.6 sides): the rim, which a
+    tilted camera may place beside the plate, accepted only where it agrees within
+    ``h_gate_m`` (0.08 m) with the height predicted from the last accepted one (the
+    trapezoid of ``h_dot`` since);
+  - beyond: refused;
+  - no recent frame of the marker to tell: the gate, or accepted when there is no prediction.
+
+  (Before, a prediction alone decided, and a reading accepted beside the plate once, e.g.
+  on a frame dropped, became the prediction the plate's own readings then failed: on the
+  ``real`` preset's Table II flights ``h`` read the ground, +0.26 to +0.28 m, on 89-94 % of
+  the range samples.) The chassis, 4 mm under the plate, passes: an error we accept.
+  A refused reading (or none) makes ``h`` **coast**: the prediction (``"coast"``), for at
+  most ``h_coast_s`` (1 s) after the last accepted reading. Beyond that, or with no range at
+  all (NaN: no return within 40 m), ``h`` comes from the marker (``"marker"``): each corner's
+  ray ``R_wc (u/f, v/f, 1)`` meets the plane ``h`` below the camera at ``h g_i`` with
+  ``g_i = d_i / (-d_iz)``, and the known side ``s`` gives ``h = 4 s / sum_i |g_i - g_(i+1)|``,
+  exact for a calibrated camera and a perfect attitude but off by the focal length's error
+  (``h f_nominal / f_true``), unless ``focal_from_marker`` estimates it
+  (:class:`MarkerFocalEstimator`). No range, no recent reading and no marker: ``h`` is NaN
+  (``"none"``). ``h_source="marker"`` always uses the marker.
+  :attr:`ADVSStateEstimator.h_source` says which one gave each sample (a data set should not
+  pair samples across a change of source: :func:`advs_states_from_log` returns it).
 * ``h_dot`` [m/s]: the camera's vertical velocity from the state estimate,
   ``(v + R (w x t_bc))_z`` (no differentiation).
 * ``r`` [px]: the corners as the camera gives them (ArUco order, relative to the principal
@@ -80,6 +91,7 @@ from __future__ import annotations
 import math
 import warnings
 
+import mujoco
 import numpy as np
 
 from .augmented import StateLayout
@@ -88,7 +100,8 @@ from .control.base import Observation
 from .frames import R_BODY_CAM_NOMINAL, quat_to_rotmat, rotmat_to_euler
 from .params import TABLE_I, MultirotorParams
 
-__all__ = ["ADVSStateEstimator", "advs_states_from_log", "smooth_pixel_states", "attitude_at", "level_pixels_batch",
+__all__ = ["ADVSStateEstimator", "MarkerFocalEstimator", "marker_coords", "range_footprint_px",
+           "advs_states_from_log", "smooth_pixel_states", "attitude_at", "level_pixels_batch",
            "estimate_image_latency_s", "image_latency_from_log", "LATENCY_GRID_S", "advs_input", "advs_inputs_from_log",
            "wrench_from_advs_input", "euler_rates_from_body_rates", "marker_height_m",
            "range_height_m", "H_SOURCES"]
@@ -99,6 +112,14 @@ H_SOURCES = ("range", "marker")
 #: :class:`pinnvs.sim.scene.SceneGeometry`: what a designer knows)
 _T_BODY_CAM_M = (0.0, 0.0, -0.06)
 _T_BODY_RANGE_M = (0.03, 0.0, -0.06)
+
+
+def _rotmat(q) -> np.ndarray:
+    """:func:`pinnvs.frames.quat_to_rotmat` of one quaternion (MuJoCo's, ~30x faster)."""
+    q = np.asarray(q, dtype=float)
+    R = np.empty(9)
+    mujoco.mju_quat2Mat(R, q / math.sqrt(float(q @ q)))
+    return R.reshape(3, 3)
 
 
 def euler_rates_from_body_rates(euler, w_body) -> np.ndarray:
@@ -143,20 +164,171 @@ def marker_height_m(uv_px: np.ndarray, R_world_cam: np.ndarray, f_px: float,
     return 4.0 * marker_size_m / per if per > 0 else math.nan
 
 
-def _inside_convex(pt, poly) -> bool:
-    """True when the 2-D point lies inside the convex polygon ``(k, 2)`` (either winding)."""
-    x, y = pt
-    sgn = 0.0
-    k = len(poly)
-    for i in range(k):
-        (x0, y0), (x1, y1) = poly[i], poly[(i + 1) % k]
-        c = (x1 - x0) * (y - y0) - (y1 - y0) * (x - x0)
-        if c != 0.0:
-            if sgn == 0.0:
-                sgn = c
-            elif (c > 0) != (sgn > 0):
-                return False
-    return True
+def marker_coords(uv_px: np.ndarray, pt_px) -> np.ndarray:
+    """Where the image point ``pt_px (2,)`` [px] lies on the square marker whose corners are
+    seen at ``uv_px (4, 2)`` [px] (in order around the square, as ArUco gives them):
+    ``(a, b)`` in units of the marker's side from its centre, the corners at
+    ``(-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5)``, through the homography of the
+    four corners (Heckbert's square-to-quadrilateral map, inverted).
+
+    A homography maps the plane to the image exactly for a pinhole camera, whatever its focal
+    length and attitude, so the answer needs neither (NaN for a degenerate quadrilateral).
+    """
+    (x0, y0), (x1, y1), (x2, y2), (x3, y3) = \
+        np.asarray(uv_px, dtype=float).reshape(-1, 2)[:4].tolist()
+    sx, sy = x0 - x1 + x2 - x3, y0 - y1 + y2 - y3
+    dx1, dx2, dy1, dy2 = x1 - x2, x3 - x2, y1 - y2, y3 - y2
+    den = dx1 * dy2 - dx2 * dy1
+    if den == 0.0:
+        return np.full(2, np.nan)
+    g, h = (sx * dy2 - dx2 * sy) / den, (dx1 * sy - sx * dy1) / den
+    a, b, c = x1 - x0 + g * x1, x3 - x0 + h * x3, x0
+    d, e, f = y1 - y0 + g * y1, y3 - y0 + h * y3, y0
+    x, y = (float(q) for q in np.asarray(pt_px, dtype=float).reshape(2))
+    # (x, y, 1) ~ [[a, b, c], [d, e, f], [g, h, 1]] (s, t, 1): the adjugate inverts it
+    s_ = (e - f * h) * x + (c * h - b) * y + (b * f - c * e)
+    t_ = (f * g - d) * x + (a - c * g) * y + (c * d - a * f)
+    w_ = (d * h - e * g) * x + (b * g - a * h) * y + (a * e - b * d)
+    if w_ == 0.0:
+        return np.full(2, np.nan)
+    return np.array([s_ / w_ - 0.5, t_ / w_ - 0.5])
+
+
+def range_footprint_px(range_m: float, R_world_body: np.ndarray, f_px: float,
+                       R_body_cam: np.ndarray, t_body_cam_m, t_body_range_m,
+                       R_world_body_frame: np.ndarray | None = None,
+                       shift_world_m=None) -> np.ndarray | None:
+    """The pixel [px] at which a frame sees the point the range ray hits, or None (behind).
+
+    The ray from ``t_br`` along body ``-z`` hits ``X_b = t_br - t_bc - rho e_z`` from the camera
+    (body frame, now: attitude ``R_world_body``). A frame taken earlier, with the attitude
+    ``R_world_body_frame`` (default: now) and the camera ``shift_world_m`` [m] behind where
+    it is now (its velocity times the frame's age), sees it at
+    ``X_c = (R_frame R_bc)^T (R X_b + shift)``, pixel ``f X_c[:2] / X_c[2]``. Near the image
+    centre (the sensor is 3 cm from the camera), so an error of ``f`` moves it little.
+    """
+    Xb = (np.asarray(t_body_range_m, dtype=float) - np.asarray(t_body_cam_m, dtype=float)
+          - np.array([0.0, 0.0, float(range_m)]))
+    d = np.asarray(R_world_body, dtype=float) @ Xb
+    if shift_world_m is not None:
+        d = d + np.asarray(shift_world_m, dtype=float)
+    Rf = R_world_body if R_world_body_frame is None else R_world_body_frame
+    Xc = (np.asarray(Rf, dtype=float) @ np.asarray(R_body_cam, dtype=float)).T @ d
+    if not Xc[2] > 0:
+        return None
+    return f_px * Xc[:2] / Xc[2]
+
+
+class MarkerFocalEstimator:
+    """The camera's focal length [px] online, from the marker's apparent size and the range.
+
+    The marker's side ``s`` is known; the range sensor gives the height ``h`` of the camera
+    above the marker's plane. :func:`marker_height_m` from a frame's corners with a trial
+    focal length ``f`` is close to proportional to ``f``, so the ``f`` that makes it equal
+    ``h`` (three fixed-point steps ``f <- f h / h_marker(f)``) is the camera's focal length.
+
+    What makes the pairing honest (each was a bias before):
+
+    * **the ray must hit the marker.** The ray's footprint
+      (:func:`range_footprint_px`, with the attitude at the frame's capture time and the
+      camera's motion since) must lie inside the marker's central square of half-side
+      ``inner_half_side`` (in marker sides, from :func:`marker_coords`, which needs no
+      focal length). The plate around the marker is only 6 cm wider a side, and beside it
+      the ray meets the AGV's wheels (14 cm lower) and the ground (30 cm lower): a height
+      from there reads ``f`` 4-8 % high, and only high. The default 0.3 (15 cm of a 0.5 m
+      marker) leaves room for an unknown camera tilt of 0.03 rad (7 px: 0.22 sides at 3.6 m)
+      and the corner noise;
+    * **range and frame at the same time:** the height is carried back to the frame's
+      capture time by the camera's vertical velocity, ``h - h_dot (t - t_capture)``;
+    * **one sample per frame, weighted by time:** called once per new frame; the log of the
+      scale is averaged with weight ``a = max(1 / n, 1 - exp(-min(dt, max_gap_s) / tau_s))``
+      (``n`` the samples so far, ``dt`` since the previous one): the running mean of the first
+      samples, then a first-order filter of time constant ``tau_s`` [s] over the time the
+      marker was under the ray (a gap does not make the next sample count more).
+
+    Args:
+        f_px: the nominal focal length [px]; marker_size_m: the marker's side [m];
+        R_body_cam, t_body_range_m: the nominal mount of the camera and the range sensor.
+        tau_s: the filter's time constant [s]; inner_half_side: see above [marker sides];
+        max_gap_s: the longest time one sample stands for [s];
+        scale_bounds: the estimate's range, as a scale of ``f_px`` [-].
+    """
+
+    def __init__(self, f_px: float, marker_size_m: float, R_body_cam=R_BODY_CAM_NOMINAL,
+                 t_body_range_m=None, tau_s: float = 1.0, inner_half_side: float = 0.3,
+                 max_gap_s: float = 0.1, scale_bounds=(0.2, 5.0)):
+        if not (f_px > 0 and marker_size_m > 0 and tau_s > 0 and max_gap_s > 0):
+            raise ValueError("f_px [px], marker_size_m [m], tau_s and max_gap_s [s] must be "
+                             f"> 0, got {f_px!r}, {marker_size_m!r}, {tau_s!r}, {max_gap_s!r}")
+        if not 0 < inner_half_side <= 0.5:
+            raise ValueError(f"inner_half_side [marker sides] must be in (0, 0.5], got "
+                             f"{inner_half_side!r}")
+        self.f_px = float(f_px)
+        self.marker_size_m = float(marker_size_m)
+        self.R_body_cam = np.asarray(R_body_cam, dtype=float).reshape(3, 3)
+        self.t_body_range_m = np.asarray(_T_BODY_RANGE_M if t_body_range_m is None
+                                         else t_body_range_m, dtype=float).reshape(3)
+        self.tau_s, self.inner_half_side = float(tau_s), float(inner_half_side)
+        self.max_gap_s = float(max_gap_s)
+        self.scale_bounds = (float(scale_bounds[0]), float(scale_bounds[1]))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the estimate (a new flight): the scale starts at 1 and the first sample
+        replaces it."""
+        self.scale = 1.0
+        self.n_samples = 0
+        self._t_prev: float | None = None
+
+    @property
+    def f_est_px(self) -> float:
+        """The focal length estimate [px]."""
+        return self.f_px * self.scale
+
+    def sample(self, uv_px, R_world_cam: np.ndarray, h_m: float) -> float:
+        """The focal scale [-] one frame's corners ``(4, 2)`` [px], seen with the camera
+        rotation ``R_world_cam``, give for a camera ``h_m`` [m] above the marker (NaN if none)."""
+        f = self.f_est_px
+        for _ in range(3):          # h_marker is close to proportional to f: a fixed point
+            h_mk = marker_height_m(uv_px, R_world_cam, f, self.marker_size_m)
+            if not (math.isfinite(h_mk) and h_mk > 0):
+                return math.nan
+            f *= h_m / h_mk
+        return f / self.f_px
+
+    def update(self, t_s: float, capture_t_s: float, uv_px, R_wb_capture: np.ndarray,
+               R_wb: np.ndarray, range_m: float, v_world_mps, h_dot_mps: float,
+               t_body_cam_m) -> bool:
+        """One new frame (corners ``uv_px (4, 2)`` [px] captured at ``capture_t_s`` with the
+        attitude ``R_wb_capture``) and the range now (``range_m`` [m] at ``t_s`` with the
+        attitude ``R_wb``, the camera's velocity ``v_world_mps`` and vertical velocity
+        ``h_dot_mps``). Returns whether the sample was used."""
+        if not math.isfinite(range_m):
+            return False
+        uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)[:4]
+        age = max(float(t_s) - float(capture_t_s), 0.0)
+        foot = range_footprint_px(range_m, R_wb, self.f_est_px, self.R_body_cam, t_body_cam_m,
+                                  self.t_body_range_m, R_wb_capture,
+                                  np.asarray(v_world_mps, dtype=float) * age)
+        if foot is None:
+            return False
+        ab = marker_coords(uv, foot)
+        if not np.all(np.abs(ab) <= self.inner_half_side):
+            return False
+        h = range_height_m(range_m, R_wb, t_body_cam_m, self.t_body_range_m) \
+            - float(h_dot_mps) * age
+        s = self.sample(uv, np.asarray(R_wb_capture, dtype=float) @ self.R_body_cam, h)
+        if not (math.isfinite(s) and s > 0):
+            return False
+        self.n_samples += 1
+        dt = self.max_gap_s if self._t_prev is None else \
+            min(max(float(capture_t_s) - self._t_prev, 0.0), self.max_gap_s)
+        a = max(1.0 / self.n_samples, 1.0 - math.exp(-dt / self.tau_s))
+        log_s = math.log(self.scale) + a * (math.log(s) - math.log(self.scale))
+        self.scale = float(min(max(math.exp(log_s), self.scale_bounds[0]),
+                               self.scale_bounds[1]))
+        self._t_prev = float(capture_t_s)
+        return True
 
 
 def advs_input(thrust_N: float, moments_body_Nm, q_wb) -> np.ndarray:
@@ -202,6 +374,10 @@ class ADVSStateEstimator:
             the simulator's 0.62 m plate less a margin).
         h_gate_m: a range-derived height further than this from the coasted prediction is
             another surface [m].
+        on_marker_half_side: a footprint this close to the marker's centre (in marker
+            sides, either axis) is on the marker, whatever the prediction [-].
+        marker_memory_s: how old the last frame of the marker may be to place the footprint
+            on it [s].
         h_source: ``"range"`` (range sensor; coasting, then the marker, where the ray misses
             the target) or ``"marker"``.
         h_coast_s: longest coast of ``h`` on ``h_dot`` after the last on-target range [s].
@@ -213,10 +389,10 @@ class ADVSStateEstimator:
         level_camera: ``r`` and ``r_dot`` of the virtual level camera (module docstring)
             instead of the body camera's raw pixels.
         focal_from_marker: estimate the camera's focal length online from the marker's
-            apparent size and the range sensor's height (the marker's side is known): the
-            ``f`` that makes :func:`marker_height_m` equal the on-target range height, its log
-            filtered with ``focal_tau_s``. It turns frames into the level camera (and gives
-            ``h`` from the marker) with the estimate; the pixels stay the camera's own.
+            apparent size and the range sensor's height (the marker's side is known):
+            :class:`MarkerFocalEstimator` (time constant ``focal_tau_s``), fed every new
+            frame of the marker. It turns frames into the level camera (and gives ``h`` from
+            the marker) with the estimate; the pixels stay the camera's own.
         image_latency_s: the camera's latency [s]: a frame stamped ``image_t`` was captured
             at ``image_t - image_latency_s``, and is turned into the level camera with the
             attitude then (a calibration, e.g. :func:`estimate_image_latency_s` on a log; an
@@ -227,7 +403,8 @@ class ADVSStateEstimator:
                  params: MultirotorParams = TABLE_I, marker_size_m: float | None = None,
                  R_body_cam=R_BODY_CAM_NOMINAL, t_body_cam_m=None,
                  t_body_range_m=_T_BODY_RANGE_M, target_side_m: float = 0.60,
-                 h_gate_m: float = 0.08,
+                 h_gate_m: float = 0.08, on_marker_half_side: float = 0.3,
+                 marker_memory_s: float = 0.1,
                  h_source: str = "range", h_coast_s: float = 1.0,
                  rate_filter_tau_s: float = 0.0,
                  max_frame_gap_s: float = 0.1, max_pixel_rate_px_s: float = 3000.0,
@@ -257,6 +434,8 @@ class ADVSStateEstimator:
             raise ValueError(f"target_side_m and h_gate_m [m] must be > 0, got "
                              f"{target_side_m!r}, {h_gate_m!r}")
         self.h_gate_m = float(h_gate_m)
+        self.on_marker_half_side = float(on_marker_half_side)
+        self.marker_memory_s = float(marker_memory_s)
         self.h_source_mode = h_source
         if not h_coast_s >= 0:
             raise ValueError(f"h_coast_s [s] must be >= 0, got {h_coast_s!r}")
@@ -276,12 +455,17 @@ class ADVSStateEstimator:
         if not focal_tau_s > 0:
             raise ValueError(f"focal_tau_s [s] must be > 0, got {focal_tau_s!r}")
         self.focal_tau_s = float(focal_tau_s)
+        self.focal = (MarkerFocalEstimator(self.f_px, self.marker_size_m, self.R_body_cam,
+                                           self.t_body_range_m, tau_s=self.focal_tau_s,
+                                           max_gap_s=self.max_frame_gap_s)
+                      if self.focal_from_marker else None)
         self.reset()
 
     def reset(self) -> None:
         """Forget the previous frames and the yaw history (a new flight)."""
         self._image_t: float | None = None   # time of the latest frame seen
         self._uv: np.ndarray | None = None   # its corners (4, 2), None when not visible
+        self._uv_seen: tuple[np.ndarray, float] | None = None   # the last marker, capture t
         self._r: np.ndarray | None = None    # its first n corners, flat (2n,)
         self._r_dot: np.ndarray | None = None
         self._psi_prev: float | None = None
@@ -291,8 +475,8 @@ class ADVSStateEstimator:
         self.h_source = "none"
         self.image_age_s = math.nan
         self._q_hist: list[tuple[float, np.ndarray]] = []    # (t, q_wb) of recent ticks
-        self.focal_scale_est = 1.0        # estimated f over f_px (focal_from_marker)
-        self._t_focal: float | None = None
+        if self.focal is not None:
+            self.focal.reset()
 
     def _R_at(self, t: float) -> np.ndarray:
         """The attitude estimate at ``t`` (a frame's capture time), interpolated between the
@@ -301,10 +485,16 @@ class ADVSStateEstimator:
         i = len(hist) - 1
         while i > 0 and hist[i][0] > t + 1e-12:      # the latest tick at or before t
             i -= 1
-        pair = hist[i:i + 2]
-        ts = np.array([th for th, _ in pair])
-        qs = np.array([q for _, q in pair])
-        return quat_to_rotmat(attitude_at(ts, qs, np.array([t]))[0])
+        t0, q0 = hist[i]
+        if i + 1 >= len(hist):
+            return _rotmat(q0)
+        t1, q1 = hist[i + 1]
+        # attitude_at for one time, in floats (numpy's call overhead dominates at this size)
+        w = min(max((t - t0) / max(t1 - t0, 1e-12), 0.0), 1.0)
+        a, b = q0.tolist(), q1.tolist()
+        sgn = -1.0 if sum(x * y for x, y in zip(a, b)) < 0 else 1.0
+        q = [(1.0 - w) * x + w * sgn * y for x, y in zip(a, b)]
+        return _rotmat(q)
 
     def _pixels(self, uv: np.ndarray, image_t: float) -> np.ndarray | None:
         """The state's first n corners, flat (2n,): raw, or in the level camera (None where a
@@ -320,25 +510,16 @@ class ADVSStateEstimator:
             return None
 
     @property
+    def focal_scale_est(self) -> float:
+        """The online estimate of the focal length over ``f_px`` [-] (1 unless
+        ``focal_from_marker``: :class:`MarkerFocalEstimator`)."""
+        return 1.0 if self.focal is None else self.focal.scale
+
+    @property
     def f_used_px(self) -> float:
         """The focal length the estimator works with [px]: ``f_px`` times the online
         estimate's scale (1 unless ``focal_from_marker``)."""
         return self.f_px * self.focal_scale_est
-
-    def _update_focal(self, t: float, h_range: float, R_wc: np.ndarray) -> None:
-        """One step of the online focal estimate (``focal_from_marker``)."""
-        f = self.f_used_px
-        for _ in range(3):          # h_marker is close to proportional to f: a fixed point
-            h_m = marker_height_m(self._uv, R_wc, f, self.marker_size_m)
-            if not (math.isfinite(h_m) and h_m > 0):
-                return
-            f *= h_range / h_m
-        dt = 0.02 if self._t_focal is None else max(t - self._t_focal, 0.0)
-        a = 1.0 - math.exp(-dt / self.focal_tau_s)
-        log_s = math.log(self.focal_scale_est)
-        log_s += a * (math.log(f / self.f_px) - log_s)
-        self.focal_scale_est = float(min(max(math.exp(log_s), 0.2), 5.0))
-        self._t_focal = t
 
     def _new_frame(self, image_t: float, uv: np.ndarray, visible: bool) -> None:
         uv = np.asarray(uv, dtype=float).reshape(-1, 2)
@@ -347,6 +528,8 @@ class ADVSStateEstimator:
         r = self._pixels(uv, image_t) if seen else None
         if r is None:
             self._uv = self._r = self._r_dot = None
+            if seen:        # seen, but not in the level camera: still a frame of the marker
+                self._uv_seen = (uv[:4].copy(), image_t - self.image_latency_s)
         else:
             dt = math.nan if t_prev is None else image_t - t_prev
             if r_prev is not None and 0.0 < dt <= self.max_frame_gap_s:
@@ -361,7 +544,27 @@ class ADVSStateEstimator:
             else:
                 self._r_dot = None
             self._uv, self._r = uv[:4].copy(), r
+            self._uv_seen = (self._uv, image_t - self.image_latency_s)
         self._image_t = image_t
+
+    def _ray_on_marker(self, obs: Observation, rng: float, R: np.ndarray, t_bc) -> float:
+        """Where the range ray lands on the marker of the latest frame that showed it (taken
+        at most ``marker_memory_s`` ago): ``max(|a|, |b|)`` of :func:`marker_coords` [marker
+        sides] for the footprint seen with the attitude at that frame's capture
+        (:func:`range_footprint_px`); NaN when no such frame exists, inf where the frame
+        cannot see the footprint. The marker moves with the vehicle that tracks it, so their
+        relative motion over the frame's age is left out (a few cm at 0.5 m/s)."""
+        if self._uv_seen is None:
+            return math.nan
+        uv, t_cap = self._uv_seen
+        if float(obs.t) - t_cap > self.marker_memory_s:
+            return math.nan
+        foot = range_footprint_px(rng, R, self.f_used_px, self.R_body_cam, t_bc,
+                                  self.t_body_range_m, self._R_at(t_cap))
+        if foot is None:
+            return math.inf
+        ab = marker_coords(uv, foot)
+        return float(np.max(np.abs(ab))) if np.all(np.isfinite(ab)) else math.inf
 
     def _h_predicted(self, t: float, h_dot: float) -> float:
         """The last range/coast height carried to ``t`` by the trapezoid of ``h_dot``."""
@@ -378,20 +581,25 @@ class ADVSStateEstimator:
         image_t = float(obs.image_t)
         q = np.asarray(obs.q_wb, dtype=float)
         R = quat_to_rotmat(q)
-        if self.level_camera:
-            self._q_hist.append((float(obs.t), q))
-            del self._q_hist[:-64]                 # > 1 s at 50 Hz: past any latency or gap
+        self._q_hist.append((float(obs.t), q))
+        del self._q_hist[:-64]                     # > 1 s at 50 Hz: past any latency or gap
+        w = np.asarray(obs.w_body, dtype=float)
+        t_bc = (np.asarray(obs.t_body_cam_m, dtype=float) if self.t_body_cam_m is None
+                else self.t_body_cam_m)
+        h_dot = float(obs.v_world[2]) + float(R[2] @ np.cross(w, t_bc))
         if self._image_t is None or image_t > self._image_t:
+            if self.focal is not None and obs.visible:     # before the frame is turned with f
+                uv = np.asarray(obs.uv_px, dtype=float).reshape(-1, 2)
+                if uv.shape[0] >= 4 and np.all(np.isfinite(uv[:4])):
+                    t_cap = image_t - self.image_latency_s
+                    self.focal.update(float(obs.t), t_cap, uv[:4], self._R_at(t_cap), R,
+                                      float(obs.range_m), obs.v_world, h_dot, t_bc)
             self._new_frame(image_t, obs.uv_px, obs.visible)
         self.image_age_s = float(obs.t) - (image_t - self.image_latency_s)
         euler = rotmat_to_euler(R)
         if self.unwrap_yaw and self._psi_prev is not None:
             euler[2] += 2.0 * math.pi * round((self._psi_prev - euler[2]) / (2.0 * math.pi))
         self._psi_prev = float(euler[2])
-        w = np.asarray(obs.w_body, dtype=float)
-        t_bc = (np.asarray(obs.t_body_cam_m, dtype=float) if self.t_body_cam_m is None
-                else self.t_body_cam_m)
-        h_dot = float(obs.v_world[2]) + float(R[2] @ np.cross(w, t_bc))
         # h: the range ray where it lands on the target, else coast, else the marker
         R_wc = R @ self.R_body_cam
         h, src = math.nan, "none"
@@ -400,25 +608,21 @@ class ADVSStateEstimator:
             h_r = range_height_m(rng, R, t_bc, self.t_body_range_m)
             h_pred = (self._h_predicted(float(obs.t), h_dot)
                       if float(obs.t) - self._t_on_target <= self.h_coast_s else math.nan)
-            if math.isnan(h_pred):      # nothing to compare with: the ray must be on the plate
-                ok = True
-                if self._uv is not None:
-                    Xc = self.R_body_cam.T @ (self.t_body_range_m - t_bc
-                                              - np.array([0.0, 0.0, rng]))
-                    if Xc[2] > 0:
-                        foot = self.f_used_px * Xc[:2] / Xc[2]
-                        c = self._uv.mean(axis=0)
-                        side = c + (self._uv - c) * (self.target_side_m / self.marker_size_m)
-                        ok = _inside_convex(foot, side)
+            # where the ray lands on the marker (in marker sides from its centre)
+            where = self._ray_on_marker(obs, rng, R, t_bc)
+            if where <= self.on_marker_half_side:
+                ok = True              # on the marker itself: whatever came before
+            elif math.isnan(where):    # no marker to tell: as predicted, or nothing to compare
+                ok = math.isnan(h_pred) or abs(h_r - h_pred) <= self.h_gate_m
+            elif where <= 0.5 * self.target_side_m / self.marker_size_m:
+                # the plate's rim, which an unknown camera tilt may put beside the plate: only
+                # where it continues a height the marker itself gave
+                ok = not math.isnan(h_pred) and abs(h_r - h_pred) <= self.h_gate_m
             else:
-                ok = abs(h_r - h_pred) <= self.h_gate_m
+                ok = False             # beside the plate: the AGV's wheels, the ground
             if ok:
                 h, src = h_r, "range"
                 self._t_on_target = float(obs.t)
-                if self.focal_from_marker and self._uv is not None:
-                    R_f = (self._R_at(image_t - self.image_latency_s) if self.level_camera
-                           else R)
-                    self._update_focal(float(obs.t), h_r, R_f @ self.R_body_cam)
         if (src == "none" and self.h_source_mode == "range" and self._h_last is not None
                 and float(obs.t) - self._t_on_target <= self.h_coast_s):
             h, src = self._h_predicted(float(obs.t), h_dot), "coast"

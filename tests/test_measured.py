@@ -153,7 +153,15 @@ def test_not_visible_and_no_range(static_flight):
     assert not valid[50:56].any()                        # lost, and no rate at re-acquisition
     assert valid[56:].all() and valid[1:50].all()
     assert np.isnan(eta[50:55][:, LAY.r]).all() and np.isnan(eta[50:56][:, LAY.r_dot]).all()
-    assert np.isfinite(eta[50:55, 0]).all()              # h from the range still
+    # (the ray lands beside the plate here, 0.74-0.77 marker sides from the marker's centre:
+    # the ground, 0.30 m lower; the last frame of the marker, 20 ms before, says so)
+    assert np.isnan(eta[50:55, 0]).all()
+    # over the marker, a lost marker leaves h to the range
+    _, eta_b, _, valid_b, src_b = advs_states_from_log(
+        _with(log, list(range(150, 155)), visible=0, **{c: np.nan for c in img}),
+        return_h_source=True)
+    assert set(src_b[150:155]) == {"range"} and not valid_b[150:156].any()
+    np.testing.assert_allclose(eta_b[150:155, 0], _true_states(log)[150:155, 0], atol=2e-3)
     # no range: h coasts on h_dot for up to 1 s, then comes from the marker's apparent size
     # and the attitude (exact here: a calibrated camera and a perfect estimate)
     ref = _true_states(log)
