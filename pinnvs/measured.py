@@ -392,7 +392,12 @@ class ADVSStateEstimator:
             apparent size and the range sensor's height (the marker's side is known):
             :class:`MarkerFocalEstimator` (time constant ``focal_tau_s``), fed every new
             frame of the marker. It turns frames into the level camera (and gives ``h`` from
-            the marker) with the estimate; the pixels stay the camera's own.
+            the marker) with the estimate; the pixels stay the camera's own unless
+            ``nominal_pixels``.
+        nominal_pixels: give ``r`` and ``r_dot`` as the nominal camera (focal length
+            ``f_px``) would see them: the camera's pixels times ``f_px / f_used_px`` (exact:
+            pixels scale with ``f``), so that a model built on ``f_px`` describes them. With
+            ``focal_from_marker`` this calibrates the camera online; without it, a no-op.
         image_latency_s: the camera's latency [s]: a frame stamped ``image_t`` was captured
             at ``image_t - image_latency_s``, and is turned into the level camera with the
             attitude then (a calibration, e.g. :func:`estimate_image_latency_s` on a log; an
@@ -410,7 +415,7 @@ class ADVSStateEstimator:
                  max_frame_gap_s: float = 0.1, max_pixel_rate_px_s: float = 3000.0,
                  unwrap_yaw: bool = True, level_camera: bool = False,
                  image_latency_s: float = 0.0, focal_from_marker: bool = False,
-                 focal_tau_s: float = 1.0):
+                 focal_tau_s: float = 1.0, nominal_pixels: bool = False):
         if not 1 <= int(n_points) <= 4:
             raise ValueError(f"n_points must be 1..4 (the marker's corners), got {n_points!r}")
         if h_source not in H_SOURCES:
@@ -452,6 +457,7 @@ class ADVSStateEstimator:
             raise ValueError(f"image_latency_s [s] must be in [0, 1), got {image_latency_s!r}")
         self.image_latency_s = float(image_latency_s)
         self.focal_from_marker = bool(focal_from_marker)
+        self.nominal_pixels = bool(nominal_pixels)
         if not focal_tau_s > 0:
             raise ValueError(f"focal_tau_s [s] must be > 0, got {focal_tau_s!r}")
         self.focal_tau_s = float(focal_tau_s)
@@ -500,12 +506,14 @@ class ADVSStateEstimator:
         """The state's first n corners, flat (2n,): raw, or in the level camera (None where a
         ray is above its horizon)."""
         n = self.layout.n_points
+        # pixels scale with f (u = f X / Z): the nominal camera's are the camera's times
+        # f_px / f_used
+        k = self.f_px / self.f_used_px if self.nominal_pixels else 1.0
         if not self.level_camera:
-            return uv[:n].reshape(-1).copy()
+            return k * uv[:n].reshape(-1)
         try:
-            return level_camera_pixels(uv[:n], self._R_at(image_t - self.image_latency_s),
-                                       self.f_used_px,
-                                       self.R_body_cam).reshape(-1)
+            return k * level_camera_pixels(uv[:n], self._R_at(image_t - self.image_latency_s),
+                                           self.f_used_px, self.R_body_cam).reshape(-1)
         except ValueError:
             return None
 

@@ -166,6 +166,10 @@ class ImagePID(Controller):
         rate_hz: outer-loop rate [Hz].
         image_delay_s: the designer's estimate of the camera pipeline's latency [s] (from
             capture to ``image_t``), as measured on the bench; 0 by default.
+        focal_from_marker: estimate the camera's focal length online from the marker's
+            apparent size and the range sensor (:class:`pinnvs.measured.MarkerFocalEstimator`,
+            the NMPC's estimator) and use it for the marker's depth in place of the nominal
+            ``f`` (off by default: the nominal camera).
     """
 
     name = "pid"
@@ -174,7 +178,7 @@ class ImagePID(Controller):
                  gains: PositionGains = DEFAULT_POSITION_GAINS, descent_mps: float = 0.5,
                  land_radius_m: float = 0.15, touchdown_range_m: float = 0.14,
                  rate_hz: float = 50.0, image_delay_s: float = 0.0,
-                 land_speed_match_mps: float = 0.1):
+                 land_speed_match_mps: float = 0.1, focal_from_marker: bool = False):
         if task not in ("track", "land"):
             raise ValueError(f"task must be 'track' or 'land', got {task!r}")
         if not image_delay_s >= 0.0:
@@ -186,6 +190,8 @@ class ImagePID(Controller):
         self.rate_hz = float(rate_hz)
         self.dt = 1.0 / self.rate_hz
         self.image_delay_s = float(image_delay_s)
+        self.focal_from_marker = bool(focal_from_marker)
+        self.focal = None            # a MarkerFocalEstimator, built at the first observation
         self.reset()
 
     def reset(self) -> None:
@@ -203,6 +209,8 @@ class ImagePID(Controller):
         self._lost_s = 0.0
         self._descending = False
         self._thrust_floor = False
+        if self.focal is not None:
+            self.focal.reset()
 
     @property
     def finished(self) -> bool:
@@ -221,6 +229,23 @@ class ImagePID(Controller):
         _, p, R = self._hist[0]
         return p, R
 
+    def _f_px(self, obs: Observation, R_img: np.ndarray) -> float:
+        """The focal length [px] for a fresh frame: nominal, or the online estimate after
+        this frame's sample (``focal_from_marker``)."""
+        prm = obs.params
+        if not self.focal_from_marker:
+            return prm.camera.f_px
+        if self.focal is None:      # (measured imports control.base: not at module level)
+            from ..measured import MarkerFocalEstimator
+            self.focal = MarkerFocalEstimator(prm.camera.f_px, prm.camera.marker_size_m)
+        R_wb = self._hist[-1][2]
+        t_bc = np.asarray(obs.t_body_cam_m, dtype=float)
+        v = np.asarray(obs.v_world, dtype=float)
+        h_dot = float(v[2]) + float(R_wb[2] @ np.cross(np.asarray(obs.w_body, float), t_bc))
+        self.focal.update(obs.t, obs.image_t - self.image_delay_s, obs.uv_px, R_img, R_wb,
+                          float(obs.range_m), v, h_dot, t_bc)
+        return self.focal.f_est_px
+
     def _update_target(self, obs: Observation) -> None:
         # the alpha-beta filter on 2-vectors, in floats (numpy's overhead dominates at this
         # size); the estimate is kept as arrays (:attr:`_pt`, :attr:`_vt`) for subclasses
@@ -238,8 +263,8 @@ class ImagePID(Controller):
         self._image_t = obs.image_t
         prm = obs.params
         p_img, R_img = self._pose_at(obs.image_t - self.image_delay_s)
-        rx, ry, _ = target_from_marker(obs.uv_px, prm.camera.f_px, prm.camera.marker_size_m,
-                                       R_img).tolist()
+        rx, ry, _ = target_from_marker(obs.uv_px, self._f_px(obs, R_img),
+                                       prm.camera.marker_size_m, R_img).tolist()
         # the marker's centre: vehicle + R t_body_cam + the camera-relative offset [m]
         tx, ty, tz = np.asarray(obs.t_body_cam_m, dtype=float).tolist()
         (r00, r01, r02), (r10, r11, r12), _ = R_img.tolist()

@@ -106,8 +106,13 @@ class NMPCController(Controller):
             until the flight has rotated enough to tell.
         focal_from_marker: estimate the camera's focal length online from the marker's
             apparent size and the range sensor (:class:`~pinnvs.measured.ADVSStateEstimator`)
-            for turning frames into the level camera. The model keeps its nominal ``f``: the
-            pixels are the camera's own, and a model's gain error stays the model's.
+            for turning frames into the level camera, and so does the fallback PID for the
+            marker's depth. The model keeps its nominal ``f``: the pixels are the camera's
+            own, and a model's gain error stays the model's, unless ``nominal_pixels``.
+        nominal_pixels: with ``focal_from_marker``, give the model the pixels the nominal
+            camera would see (the camera's times ``f_nominal / f_estimated``: an online
+            calibration; :class:`~pinnvs.measured.ADVSStateEstimator`). The field-of-view
+            bounds stay the nominal image's, in those pixels.
     """
 
     name = "nmpc"
@@ -118,7 +123,8 @@ class NMPCController(Controller):
                  derivatives: str = "auto", rate_hz: float = 50.0,
                  rate_filter_tau_s: float = 0.0, image_latency_s="auto",
                  latency_window_s: float = 3.0, latency_every_s: float = 0.25,
-                 latency_min_s: float = 0.5, focal_from_marker: bool = False):
+                 latency_min_s: float = 0.5, focal_from_marker: bool = False,
+                 nominal_pixels: bool = False):
         self.model = model if model is not None else NominalADVSModel("paper")
         self.rate_hz = float(rate_hz)
         self.problem = MPCProblem(self.model, T_s=1.0 / self.rate_hz, N=N, **(problem_kw or {}))
@@ -141,12 +147,14 @@ class NMPCController(Controller):
         self.estimator = ADVSStateEstimator(
             self.model.layout.n_points, params=self.problem.params, level_camera=True,
             rate_filter_tau_s=rate_filter_tau_s, focal_from_marker=focal_from_marker,
+            nominal_pixels=nominal_pixels,
             image_latency_s=0.0 if self.latency_auto else float(image_latency_s))
         self._latency0 = self.estimator.image_latency_s
         self._latency_n = max(3, int(round(latency_window_s * self.rate_hz)))
         self._latency_every = max(1, int(round(latency_every_s * self.rate_hz)))
         self._latency_min = max(10, int(round(latency_min_s * self.rate_hz)))
-        self.pid = ImagePID(altitude_m=altitude_m, rate_hz=self.rate_hz)
+        self.pid = ImagePID(altitude_m=altitude_m, rate_hz=self.rate_hz,
+                            focal_from_marker=focal_from_marker)
         self.reset()
 
     # --- Controller interface --------------------------------------------------------------
