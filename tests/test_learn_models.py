@@ -94,6 +94,14 @@ def pinn(sets):
 
 
 @pytest.fixture(scope="module")
+def pinn_raw(sets):
+    """The PINN fed ``eta`` and ``u`` as they are (``features="raw"``)."""
+    P, D, _, _ = sets
+    return PINN(PINNConfig(**SMALL, data_weight=1.0, features="raw")).fit(D, physics=P,
+                                                                           progress=False)
+
+
+@pytest.fixture(scope="module")
 def knode(sets):
     _, D, _, _ = sets
     return KNODE(KNODEConfig(hidden=(32, 32), max_iter=100, chunk=50)).fit(D, progress=False)
@@ -155,6 +163,38 @@ def test_physics_only_pinn_input_jacobian_is_the_nominal_B(physics_only):
     untrained = PINN(PINNConfig(hidden=(32, 32), max_iter=1, chunk=1)).fit(
         None, physics=physics_set(50, seed=1, T_max_s=0.02), progress=False)
     assert input_jacobian_errors(untrained, NominalADVSModel(), eta, u, 0.02)["max"] > 0.5
+
+
+def test_yaw_frame_features_see_what_the_physics_sees():
+    """Turning the yaw by d and the world force by R_z(d) leaves the nominal vector field's
+    every component unchanged (the level camera turns with the yaw): a closed-form symmetry of
+    Eq. 10-15 that :func:`~pinnvs.learn.flow.yaw_frame_inputs` must share, so that in its
+    coordinates the pixels' response to the force is the same at every yaw. Its Jacobian
+    against finite differences. A sign slip in the turn fails both."""
+    from pinnvs.augmented import StateLayout, advs_derivative
+    from pinnvs.learn.flow import yaw_frame_inputs, yaw_frame_jacobian
+
+    lay = StateLayout(4)
+    rng = np.random.default_rng(11)
+    eta, u = sample_states(40, rng), sample_inputs(40, rng)
+    d = rng.uniform(-np.pi, np.pi, 40)
+    k = lay.euler.start + 2
+    eta2, u2 = eta.copy(), u.copy()
+    eta2[:, k] += d
+    c, s = np.cos(d), np.sin(d)
+    u2[:, 1], u2[:, 2] = c * u[:, 1] - s * u[:, 2], s * u[:, 1] + c * u[:, 2]
+    f1, f2 = advs_derivative(eta, u), advs_derivative(eta2, u2)
+    np.testing.assert_allclose(f2, f1, atol=1e-9 * np.abs(f1).max())
+    gu1, gu2 = yaw_frame_inputs(eta, u, lay)[1], yaw_frame_inputs(eta2, u2, lay)[1]
+    np.testing.assert_allclose(gu2, gu1, atol=1e-12)
+    ge = yaw_frame_inputs(eta, u, lay)[0]
+    assert ge.shape == (40, NX + 1)
+    np.testing.assert_allclose(ge[:, k] ** 2 + ge[:, k + 1] ** 2, 1.0, atol=1e-12)
+    G = yaw_frame_jacobian(eta[:3], u[:3], lay)
+    for i in range(3):
+        fd = _fd_jacobian(lambda z: np.concatenate(
+            yaw_frame_inputs(z[None, :NX], z[None, NX:], lay), axis=1)[0], np.r_[eta[i], u[i]])
+        np.testing.assert_allclose(G[i], fd, atol=1e-6)
 
 
 def test_printed_residual_is_an_euler_step_and_flow_residual_is_not():
@@ -259,7 +299,7 @@ def test_gp_model_improves_on_nominal(gp, sets):
 
 
 # --- the contract on every model ------------------------------------------------------------
-@pytest.mark.parametrize("which", ["pinn", "knode", "gp"])
+@pytest.mark.parametrize("which", ["pinn", "pinn_raw", "knode", "gp"])
 def test_casadi_export_equals_numpy_and_torch_and_jacobians_fd(which, request, sets):
     model = request.getfixturevalue(which)
     _, _, H, _ = sets

@@ -81,9 +81,13 @@ class PINNConfig(TrainingSettings):
         loss_scale: the per-component scale of the physics residual (:meth:`PINN._loss_scale`):
             ``"P"`` (the nominal rates' spread over P) or ``"D"`` (over D's rows).
         features: what the network is fed (:func:`yaw_frame_inputs`): ``"raw"`` (``eta`` and
-            ``u`` as they are, the paper's ``Phi(T, eta, u)``) or ``"yaw_frame"`` (``psi`` as
-            ``(cos psi, sin psi)`` and the horizontal force turned into the yaw frame; the same
-            information, a change of coordinates).
+            ``u`` as they are) or ``"yaw_frame"`` (the default: ``psi`` as ``(cos psi, sin
+            psi)`` and the horizontal force turned into the yaw frame; the same information, a
+            change of coordinates, so ``Phi`` is still the paper's ``Phi(T, eta, u)``).
+            Measured on Table II's flight (real preset, full size, eps = 1, the NMPC with the
+            RTI): ``"raw"`` flew 0.386 m DTW and ``"yaw_frame"`` 0.127 m (nominal model
+            0.086 m); the horizontal-force columns of ``B`` on that flight were 46 % and 21 %
+            off the nominal model's.
     """
 
     max_iter: int = 2000
@@ -95,7 +99,7 @@ class PINNConfig(TrainingSettings):
     use_physics: bool = True
     data_scale: str = "residual"
     loss_scale: str = "D"
-    features: str = "raw"
+    features: str = "yaw_frame"
 
     def __post_init__(self):
         if self.features not in FEATURES:
