@@ -10,9 +10,12 @@ arithmetic of its claims that needs no experiment.
 Where the paper leaves a setting open we choose it here, once, and say so:
 
 * "an uncertainty of 70.38 % in its intrinsic parameters" (Section VI-D; 70.98 % in VI-F): the
-  flight camera's focal length is ``1.7038`` times the nominal one (:data:`FOCAL_SCALE_70`).
-  Applied to Table IV, Fig. 5/Table V and Fig. 6 (VI-F: "similar to previous procedures ...
-  assuming an uncertainty of 70.98 %"), not to Table II or Table VII (no uncertainty stated);
+  flight camera's focal length is ``1.7038`` times the nominal one (:data:`FOCAL_SCALE_70`):
+  70.38 % of the nominal value, the sign the paper leaves open taken as ``+``, because at
+  ``1 - 0.7038`` the 0.5 m marker is 10 px wide at 4 m, which an ArUco detector hardly finds
+  (:data:`CAMERA_READINGS`, :func:`camera_reading_flights`). Applied to Table IV, Fig. 5/Table
+  V and Fig. 6 (VI-F: "similar to previous procedures ... assuming an uncertainty of
+  70.98 %"), not to Table II or Table VII (no uncertainty stated);
 * Fig. 5-7's axes, "speed 0.5-1.5 m/s x radius 1-2.5 m": speeds 0.5, 0.75, 1, 1.25, 1.5 m/s
   (Table VII's) x radii 1, 1.5, 2, 2.5 m;
 * every flight: the ``real`` effects preset (the paper's "real-time experiments" are flights
@@ -27,12 +30,20 @@ from typing import Any
 
 from .spec import ExperimentSpec
 
-__all__ = ["PRINTED", "ITEMS", "FOCAL_SCALE_70", "SPEEDS_MPS", "RADII_M", "TRAJS",
-           "EPSILONS", "GAZEBO_FRACTIONS", "grid", "flight_duration_s", "Check",
-           "arithmetic_checks"]
+__all__ = ["PRINTED", "ITEMS", "FOCAL_SCALE_70", "CAMERA_READINGS", "SPEEDS_MPS", "RADII_M",
+           "TRAJS", "EPSILONS", "GAZEBO_FRACTIONS", "grid", "flight_duration_s", "Check",
+           "arithmetic_checks", "READING_CONTROLLERS", "camera_reading_flights",
+           "marker_detection"]
 
 #: the paper's "70.38 %" camera uncertainty read as a focal length 1.7038 times the nominal
 FOCAL_SCALE_70 = 1.7038
+#: the readings of "an uncertainty of 70.38 % in its intrinsic parameters": the flight
+#: camera's focal length over the nominal one. The words give 70.38 % of the nominal value
+#: either way; the third reading is 70.38 % of the *true* value (41.3 % of the nominal), an
+#: earlier choice of ours
+CAMERA_READINGS = {"70.38 % above the nominal (kept)": FOCAL_SCALE_70,
+                   "70.38 % below the nominal": round(1.0 - 0.7038, 4),
+                   "nominal 70.38 % above the true": round(1.0 / FOCAL_SCALE_70, 4)}
 SPEEDS_MPS = (0.5, 0.75, 1.0, 1.25, 1.5)
 RADII_M = (1.0, 1.5, 2.0, 2.5)
 TRAJS = ("circle", "cardioid", "lemniscate")
@@ -278,4 +289,88 @@ def arithmetic_checks() -> list[Check]:
             "mean of 100 (t[k+1] - t[k]) / t[k]")
         add(f"{name.upper()}: the same as a geometric mean", "VI-C, Table III", C[key],
             100.0 * ((ts[-1] / ts[0]) ** (1 / 5) - 1.0), "100 ((t[1] / t[1/32])^(1/5) - 1)")
+    return out
+
+
+# -- which camera is "70.38 % off" -------------------------------------------------------------
+
+#: the reference controllers flown on each reading, and how they get the camera's focal length:
+#: the nominal one, or the online estimate from the marker's size and the range sensor
+#: (:class:`pinnvs.measured.MarkerFocalEstimator`); the NMPC's "calibrated" also hands its
+#: nominal model the pixels the nominal camera would see (``nominal_pixels``)
+READING_CONTROLLERS = {"PID, nominal f": ("pid", {}),
+                       "PID, f estimated": ("pid", {"focal_from_marker": True}),
+                       "NMPC, nominal f": ("nmpc", {}),
+                       "NMPC, f estimated": ("nmpc", {"focal_from_marker": True,
+                                                      "nominal_pixels": True})}
+
+
+def camera_reading_flights(quick: bool, trajectories=None, seed: int = 0,
+                           progress: bool = False) -> list[dict]:
+    """Table IV's flight (radius 2 m, 0.5 m/s, the ``real`` preset, EKF-like estimates) with
+    each camera of :data:`CAMERA_READINGS` and each controller of :data:`READING_CONTROLLERS`
+    (the NMPC on the nominal model). Quick: the lemniscate only, 8 s; full: the three paths at
+    Table IV's length. Not cached (the controllers' options are not part of a spec).
+
+    Returns one dict a flight: ``reading``, ``focal_scale``, ``controller``, ``trajectory``,
+    ``dtw_m`` [m] (judged on the exact track), ``visible`` (share of samples with the
+    marker in view), ``focal_scale_est`` (the estimate at the end; 1 for the nominal f) and
+    ``focal_scale_true`` (the camera's, with the preset's own draw: for judging only).
+    """
+    from ..control.mpc.controller import NMPCController
+    from ..control.pid import ImagePID
+    from ..progress import tqdm
+    from .metrics import DEFAULT_DTW, track_dtw
+    from .runner import fly_spec
+
+    trajs = trajectories or (("lemniscate",) if quick else TRAJS)
+    jobs = [(name, f, cname, tr) for name, f in CAMERA_READINGS.items()
+            for cname in READING_CONTROLLERS for tr in trajs]
+    out = []
+    for name, f, cname, tr in tqdm(jobs, disable=not progress, desc="camera readings"):
+        kind, kw = READING_CONTROLLERS[cname]
+        spec = ExperimentSpec(trajectory=tr, radius_m=2.0, speed_mps=0.5, focal_scale=f,
+                              controller=kind, reference=kind, seed=seed, quick=quick,
+                              duration_s=8.0 if quick else flight_duration_s(tr, 2.0, 0.5,
+                                                                             False))
+        if kind == "pid":
+            ctrl = ImagePID(altitude_m=spec.altitude_m, **kw)
+        else:
+            from ..learn import NominalADVSModel
+            ctrl = NMPCController(NominalADVSModel(), altitude_m=spec.altitude_m, **kw)
+        log = fly_spec(spec, ctrl, record_effects=True)
+        true = 1.0
+        for e in log.meta.get("effects", []):      # the preset's own focal error, and ours
+            if str(e).startswith("camera_focal(scale="):
+                true *= float(str(e)[len("camera_focal(scale="):-1])
+        if kind == "pid":
+            est = ctrl.focal.scale if ctrl.focal is not None else 1.0
+        else:
+            est = ctrl.estimator.focal_scale_est
+        out.append({"reading": name, "focal_scale": f, "controller": cname, "trajectory": tr,
+                    "dtw_m": float(track_dtw(log.truth, DEFAULT_DTW)),
+                    "visible": float(log.col("visible").mean()),
+                    "focal_scale_est": float(est), "focal_scale_true": true})
+    return out
+
+
+def marker_detection(duration_s: float = 1.0, seed: int = 0) -> list[dict]:
+    """The rendered camera (MuJoCo + ArUco) hovering 4 m over the still marker with each
+    camera of :data:`CAMERA_READINGS` and the calibrated one: the share of frames in which the
+    detector finds the marker and its side in the image [px] (the projected camera of every
+    other flight finds any marker, however small)."""
+    import numpy as np
+
+    from ..sim.runner import fly
+
+    out = []
+    for name, f in {"calibrated": 1.0, **CAMERA_READINGS}.items():
+        log = fly("circle", radius_m=1.0, speed_mps=0.0, duration_s=duration_s, seed=seed,
+                  camera="rendered", effects=[f"camera_focal:scale={f!r}"] if f != 1.0 else [])
+        uv = log.pixels.reshape(len(log.t), -1, 2)
+        seen = log.col("visible") > 0.5
+        side = np.linalg.norm(uv[seen, 0] - uv[seen, 1], axis=1)
+        out.append({"reading": name, "focal_scale": f,
+                    "detected": float(seen.mean()),
+                    "side_px": float(side.mean()) if side.size else float("nan")})
     return out
