@@ -483,6 +483,7 @@ class ADVSStateEstimator:
         self._q_hist: list[tuple[float, np.ndarray]] = []    # (t, q_wb) of recent ticks
         if self.focal is not None:
             self.focal.reset()
+        self._scale_prev = 1.0
 
     def _R_at(self, t: float) -> np.ndarray:
         """The attitude estimate at ``t`` (a frame's capture time), interpolated between the
@@ -533,6 +534,9 @@ class ADVSStateEstimator:
         uv = np.asarray(uv, dtype=float).reshape(-1, 2)
         seen = bool(visible) and uv.shape[0] >= 4 and bool(np.all(np.isfinite(uv[:4])))
         r_prev, t_prev = self._r, self._image_t
+        if self.nominal_pixels and abs(self.focal_scale_est / self._scale_prev - 1.0) > 0.01:
+            r_prev = None       # the pixels' scale moved (the estimate's first samples): no rate
+        self._scale_prev = self.focal_scale_est
         r = self._pixels(uv, image_t) if seen else None
         if r is None:
             self._uv = self._r = self._r_dot = None
