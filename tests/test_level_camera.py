@@ -146,8 +146,8 @@ def test_nmpc_estimates_the_latency_online_and_tracks():
 
 def test_focal_length_from_the_marker_size_and_the_range():
     """A camera whose focal length is 1.5x the nominal one, on a clean flight: the estimate from
-    the marker's apparent size and the range sensor converges to 1.5 (the option is off by
-    default: on the real preset's noisy corners it reads 7-19 % high, not yet explained)."""
+    the marker's apparent size and the range sensor converges to 1.5 (noisy flights:
+    tests/test_focal_estimate.py)."""
     from pinnvs.effects.catalog import CameraFocal
     from pinnvs.sim.runner import fly
 
