@@ -196,3 +196,44 @@ def test_substeps_compose_the_flow_map_and_its_jacobians():
     assert np.allclose(np.asarray(P.F(eta, u)).ravel(), nom.step(eta, u, 0.1), atol=1e-12)
     with pytest.raises(ValueError, match="dt_s"):
         S.SubSteps(nom, 0.0)
+
+
+def test_sqp_rollout_is_the_problems_rollout():
+    """The converged SQP's rollout (the step accumulated over the stages in one CasADi call)
+    is the problem's stage-by-stage rollout, for every horizon it is asked."""
+    P = S.stability_problem(N=6)
+    ro = S._Rollout(P)
+    eta0 = S.initial_state(P.layout, (60.0, -30.0), 4.5, (0.4, -0.2, 0.1))
+    rng = np.random.default_rng(3)
+    for N in (1, 6, 9):
+        U = P.u_hover + rng.normal(0.0, 0.5, (N, P.nu))
+        assert np.allclose(ro(eta0, U), P.rollout(eta0, U), rtol=1e-14, atol=1e-12)
+
+
+def test_substeps_of_a_learned_model_use_its_kernel_and_match_numpy():
+    """For a PINN the chained Jacobians come from its C kernel (F and [A, B] in one call);
+    they equal the chain of the network's own NumPy step and closed-form linearize, and
+    step_and_linearize's F is the composed step."""
+    from pinnvs.control.mpc import codegen
+    from pinnvs.learn.flow import PINN, PINNConfig
+    from pinnvs.learn.synthetic import physics_set, transition_set
+
+    pinn = PINN(PINNConfig(hidden=(16, 16), max_iter=4, chunk=4)).fit(
+        transition_set(12, 10, seed=2), physics=physics_set(200, seed=1, T_max_s=0.02),
+        progress=False)
+    m = S.SubSteps(pinn, 0.02)
+    P = S.stability_problem(model=m)
+    rng = np.random.default_rng(5)
+    eta = np.stack([S.initial_state(P.layout, rng.uniform(-80, 80, 2), rng.uniform(3, 6),
+                                    rng.uniform(-0.5, 0.5, 3)) for _ in range(4)])
+    u = P.u_hover + rng.normal(0.0, 0.3, (4, P.nu))
+    F, A, B = m.step_and_linearize(eta, u, 0.1)
+    if codegen._kernel_lib() is not None:
+        assert m._kernel(0.02) is not None
+    numpy_only = S.SubSteps(pinn, 0.02)
+    numpy_only._kernels = {0.02: None}
+    F0, A0, B0 = numpy_only.step_and_linearize(eta, u, 0.1)
+    assert np.allclose(F, m.step(eta, u, 0.1), rtol=1e-12, atol=1e-10)
+    assert np.allclose(F, F0, rtol=1e-12, atol=1e-10)
+    assert np.allclose(A, A0, rtol=1e-10, atol=1e-10) and np.allclose(B, B0, rtol=1e-10, atol=1e-12)
+    assert np.allclose(m.linearize(eta, u, 0.1)[0], A)

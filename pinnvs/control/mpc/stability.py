@@ -256,7 +256,9 @@ class SubSteps(DiscreteModel):
     D have ``T <= 20 ms``) the checks' 0.1 s step is then five of its own steps, not an
     extrapolation in ``T``. Any backend (the inner model's ``step`` is); :meth:`linearize`
     chains the inner model's batched Jacobians (``A = A_n ... A_1``,
-    ``B = sum_j A_n ... A_{j+1} B_j``).
+    ``B = sum_j A_n ... A_{j+1} B_j``), from its C kernel where it has one
+    (:func:`~.codegen.model_kernel`: ``F`` and ``[A_j, B_j]`` of all rows in one call), and
+    :meth:`step_and_linearize` gives the flow map with them.
     """
 
     def __init__(self, model, dt_s: float = 0.02):
@@ -273,6 +275,10 @@ class SubSteps(DiscreteModel):
         return eta
 
     def linearize(self, eta, u, T: float):
+        return self._linearize(eta, u, T)[1:]
+
+    def step_and_linearize(self, eta, u, T: float):
+        """``(F, A, B)`` in one pass (the flow map comes with the chained Jacobians)."""
         return self._linearize(eta, u, T)
 
     def _n(self, T: float) -> int:
@@ -282,15 +288,57 @@ class SubSteps(DiscreteModel):
 
     def _linearize(self, eta, u, T):
         n = self._n(T)
-        x = np.atleast_2d(np.asarray(eta, dtype=float))
-        u = np.atleast_2d(np.asarray(u, dtype=float))
-        A = np.broadcast_to(np.eye(x.shape[1]), (len(x),) + (x.shape[1],) * 2).copy()
-        B = np.zeros((len(x), x.shape[1], u.shape[1]))
+        x = np.ascontiguousarray(np.atleast_2d(np.asarray(eta, dtype=float)))
+        u = np.ascontiguousarray(np.atleast_2d(np.asarray(u, dtype=float)))
+        nx = x.shape[1]
+        A = np.broadcast_to(np.eye(nx), (len(x),) + (nx,) * 2).copy()
+        B = np.zeros((len(x), nx, u.shape[1]))
+        kernel = self._kernel(T / n)
         for _ in range(n):
-            Ai, Bi = self.model.linearize(x, u, T / n)
+            if kernel is not None:          # F and [A_i, B_i] of all rows in one C call
+                x, J = kernel(x, u)
+                Ai, Bi = J[:, :, :nx], J[:, :, nx:]
+            else:
+                Ai, Bi = self.model.linearize(x, u, T / n)
+                x = np.asarray(self.model.step(x, u, T / n), dtype=float)
             A, B = Ai @ A, Ai @ B + Bi
-            x = np.asarray(self.model.step(x, u, T / n), dtype=float)
-        return A, B
+        return x, A, B
+
+    def _kernel(self, dt: float):
+        """The inner model's C kernel at step ``dt`` [s] (:func:`~.codegen.model_kernel`, checked
+        against the model when made), or None (a model without one, or no compiler)."""
+        kernels = self.__dict__.setdefault("_kernels", {})
+        if dt not in kernels:
+            from .codegen import model_kernel
+
+            kernels[dt] = model_kernel(self.model, dt)
+        return kernels[dt]
+
+
+class _Rollout:
+    """``X (N+1, nx)`` of a problem's model under ``U (N, nu)`` from ``eta0``: the problem's
+    CasADi step ``F`` accumulated over the ``N`` stages (``F.mapaccum``) in one call on NumPy
+    memory; the same graph and arithmetic as :meth:`~.problem.MPCProblem.rollout`, which calls
+    ``F`` once a stage (the cost of that loop dominated :class:`ConvergedSQP`)."""
+
+    def __init__(self, problem: MPCProblem):
+        self.F, self.nx = problem.F, problem.nx
+        self._acc: dict[int, object] = {}
+
+    def __call__(self, eta0, U) -> np.ndarray:
+        U = np.ascontiguousarray(U, dtype=float)
+        N = U.shape[0]
+        f = self._acc.get(N)
+        if f is None:
+            f = self._acc[N] = self.F.mapaccum(N)
+        X = np.empty((N + 1, self.nx))
+        X[0] = np.asarray(eta0, dtype=float).ravel()
+        buf, ev = f.buffer()
+        buf.set_arg(0, memoryview(X[0]))
+        buf.set_arg(1, memoryview(U))          # row-major (N, nu): CasADi's (nu, N)
+        buf.set_res(0, memoryview(X[1:]))      # CasADi's (nx, N): row-major (N, nx)
+        ev()
+        return X
 
 
 class ConvergedSQP:
@@ -300,9 +348,10 @@ class ConvergedSQP:
     too slow (the 20 ms step's five times as many solves, learned models).
 
     Each iteration linearises at the current plan and takes the Gauss-Newton step, halved
-    until the rolled-out cost does not rise (a backtracking line search: the full step
-    oscillates on learned models); the plan returned is a true rollout, so ``J`` is Eq. 20 of
-    a feasible plan. Stops when ``J`` changes by less than ``tol`` (relative) and the inputs by less than
+    until the rolled-out cost does not rise (a backtracking line search from twice the last
+    step taken, at most the full step: the full step oscillates on learned models); the plan
+    returned is a true rollout (:class:`_Rollout`), so ``J`` is Eq. 20 of a feasible plan.
+    Stops when ``J`` changes by less than ``tol`` (relative) and the inputs by less than
     ``u_tol`` times the box's width, or after ``max_iters`` (then ``success`` False).
     """
 
@@ -312,6 +361,7 @@ class ConvergedSQP:
 
         self.problem = problem
         self.rti = RTISolver(problem, derivatives)
+        self.rollout = _Rollout(problem)
         self.tol, self.u_tol, self.max_iters = float(tol), float(u_tol), int(max_iters)
         self._du_scale = problem.u_hi - problem.u_lo
 
@@ -321,17 +371,17 @@ class ConvergedSQP:
         p = self.problem
         N, eta0, eta_d, warm = solve_arguments(p, eta0, eta_d, N, warm)
         U = warm.U.copy()
-        X = p.rollout(eta0, U)
+        X = self.rollout(eta0, U)
         J = p.cost(X, U, eta_d)
-        ok, it = False, 0
+        ok, it, a = False, 0, 1.0
         try:
             for it in range(1, self.max_iters + 1):
                 _, U_gn, _ = self.rti.iterate(X, U, eta_d)
                 step = U_gn - U
-                a = 1.0
+                a = min(1.0, 2.0 * a)        # from twice the last step taken (fewer rollouts)
                 while True:                  # backtracking on the cost of the rollout
                     U_new = U + a * step      # a convex combination: stays in the box U
-                    X_new = p.rollout(eta0, U_new)
+                    X_new = self.rollout(eta0, U_new)
                     J_new = p.cost(X_new, U_new, eta_d)
                     if (math.isfinite(J_new) and J_new <= J) or a < 1e-6:
                         break
@@ -369,7 +419,8 @@ def closed_loop(problem: MPCProblem, solver: IpoptSolver, eta0, eta_d, horizon, 
         eta0, eta_d: initial and desired state ``(nx,)``.
         horizon: an :class:`~.horizon.AdaptiveHorizon` (reset here) or a fixed ``int`` [steps].
         steps: number of solves K.
-        plant: ``plant(k, eta, u) -> eta_next``; default the model itself (the proof's plant).
+        plant: ``plant(k, eta, u) -> eta_next``; default the model itself (the proof's plant:
+            the problem's CasADi step ``F``, the graph the solvers predict with).
         bounds: compute the tails and the candidate bounds (1-2 extra one-step solves a step).
         progress: a tqdm bar.
     """
@@ -380,7 +431,7 @@ def closed_loop(problem: MPCProblem, solver: IpoptSolver, eta0, eta_d, horizon, 
     T = problem.T_s
     if plant is None:
         def plant(k, x, u):
-            return np.asarray(problem.model.step(x, u, T), dtype=float)
+            return np.asarray(problem.F(x, u), dtype=float).ravel()
     adaptive = isinstance(horizon, AdaptiveHorizon)
     if adaptive:
         horizon.reset()
