@@ -52,7 +52,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["StageDerivatives", "cache_dir", "compiled_function", "model_kernel", "check_kernel",
-           "BACKENDS"]
+           "BACKENDS", "compile_package_source", "load_package_library"]
 
 
 def cache_dir() -> Path:
@@ -104,6 +104,22 @@ def compile_package_source(file_name: str, name: str,
     except OSError:
         return None
     return _compile(source, name, flag_sets, headers)
+
+
+def load_package_library(file_name: str, name: str, signatures: dict):
+    """A C file of this package compiled (:func:`compile_package_source`) and loaded
+    (``ctypes.CDLL``) with its functions' ``signatures``: ``{function: (restype, argtypes)}``;
+    None where it is not built."""
+    import ctypes
+
+    lib = compile_package_source(file_name, name)
+    if lib is None:
+        return None
+    dll = ctypes.CDLL(str(lib))
+    for fn, (restype, argtypes) in signatures.items():
+        f = getattr(dll, fn)
+        f.restype, f.argtypes = restype, list(argtypes)
+    return dll
 
 
 def _cpu_tag() -> str:
@@ -286,19 +302,12 @@ def _kernel_lib():
     """``model_kernels.c`` beside this file, compiled once (``ctypes.CDLL``), or None."""
     import ctypes
 
-    lib = compile_package_source("model_kernels.c", "pinnvs_model_kernels")
-    if lib is None:
-        return None
-    dll = ctypes.CDLL(str(lib))
     vp, ci = ctypes.c_void_p, ctypes.c_int
-    dll.pinnvs_mlp_work_size.restype = ctypes.c_long
-    dll.pinnvs_mlp_work_size.argtypes = [ci, vp, ci]
-    dll.pinnvs_mlp_fj.restype = None
-    dll.pinnvs_mlp_fj.argtypes = [ci, vp, vp, vp, ci, vp, ci, ci, vp, ci, vp, vp, vp, vp]
-    dll.pinnvs_flownet_fj.restype = None
-    dll.pinnvs_flownet_fj.argtypes = [ci, vp, vp, vp, vp, ci, ci, ci, ci, ctypes.c_double, vp,
-                                      vp, vp, vp, vp, vp, vp]
-    return dll
+    return load_package_library("model_kernels.c", "pinnvs_model_kernels", {
+        "pinnvs_mlp_work_size": (ctypes.c_long, [ci, vp, ci]),
+        "pinnvs_mlp_fj": (None, [ci, vp, vp, vp, ci, vp, ci, ci, vp, ci, vp, vp, vp, vp]),
+        "pinnvs_flownet_fj": (None, [ci, vp, vp, vp, vp, ci, ci, ci, ci, ctypes.c_double, vp,
+                                     vp, vp, vp, vp, vp, vp])})
 
 
 class _MLP:

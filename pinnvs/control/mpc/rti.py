@@ -85,20 +85,13 @@ def forward_sensitivities(A: np.ndarray, B: np.ndarray, d: np.ndarray, P_out=Non
 @lru_cache(maxsize=1)
 def _c_lib():
     """The compiled kernels of ``condense.c`` beside this file (a ``ctypes.CDLL``), or None."""
-    from .codegen import compile_package_source
+    from .codegen import load_package_library
 
     # None also for an install without the C source or its header: NumPy does it
-    lib = compile_package_source("condense.c", "pinnvs_condense")
-    if lib is None:
-        return None
-    dll = ctypes.CDLL(str(lib))
-    dll.pinnvs_condense_bwd.restype = None
-    dll.pinnvs_condense_bwd.argtypes = [ctypes.c_int] * 3 + [ctypes.c_void_p] * 10
-    dll.pinnvs_rti_qp.restype = ctypes.c_int
-    dll.pinnvs_rti_qp.argtypes = [ctypes.c_void_p]
-    dll.pinnvs_rti_work_size.restype = ctypes.c_long
-    dll.pinnvs_rti_work_size.argtypes = [ctypes.c_int] * 4
-    return dll
+    return load_package_library("condense.c", "pinnvs_condense", {
+        "pinnvs_condense_bwd": (None, [ctypes.c_int] * 3 + [ctypes.c_void_p] * 10),
+        "pinnvs_rti_qp": (ctypes.c_int, [ctypes.c_void_p]),
+        "pinnvs_rti_work_size": (ctypes.c_long, [ctypes.c_int] * 4)})
 
 
 def _c_condense():
