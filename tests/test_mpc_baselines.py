@@ -3,6 +3,7 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -196,15 +197,23 @@ def test_a_rebuild_to_a_new_estimate_traces_and_compiles_nothing(monkeypatch):
     derivatives) is made once: a rebuild to new estimates calls neither the C compiler nor the
     Python flow map on symbols, and the new problem's model has the new parameters."""
     import pinnvs.augmented as augmented
+    import pinnvs.learn.base as base
     from pinnvs.control.mpc import codegen
 
     ctrl = AdaptiveMPCController()
     assert ctrl.solver.derivs.backend == "model"          # the family's compiled derivatives
     built, traced = [], []
     real_build, real_flow = codegen._build, augmented.flow_map
-    monkeypatch.setattr(codegen, "_build", lambda *a, **k: built.append(a[2]) or real_build(*a, **k))
-    monkeypatch.setattr(augmented, "flow_map",
-                        lambda *a, **k: traced.append(1) or real_flow(*a, **k))
+
+    def tracing(*a, **k):
+        if any(isinstance(x, (ca.SX, ca.MX)) for x in a[1:3]):    # on symbols: a new graph
+            traced.append(1)
+        return real_flow(*a, **k)
+
+    monkeypatch.setattr(codegen, "_build",
+                        lambda *a, **k: built.append(a[2]) or real_build(*a, **k))
+    monkeypatch.setattr(augmented, "flow_map", tracing)
+    monkeypatch.setattr(base, "flow_map", tracing)         # the nominal model's step
     f0 = ctrl.model.f_px
     for i, m in enumerate((1.62, 1.71, 1.84)):
         ctrl._rebuild(m, f0 * (1 + 0.05 * (i + 1)))
