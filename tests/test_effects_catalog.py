@@ -115,6 +115,36 @@ def test_presets_differ_and_are_seeded():
         E.preset("nope")
 
 
+def test_one_vehicle_many_flights():
+    """``vehicle=K``: the airframe and camera are the same on every flight (any flight seed),
+    the wind is each flight's own; another vehicle seed is another airframe; without a
+    vehicle every draw follows the flight's generator exactly as before (the same effects as
+    the preset always gave). Specs name it as ``"real:vehicle=K"``; a bad option is named."""
+    from pinnvs.effects.presets import REAL_VEHICLE, parse_preset_spec
+    from pinnvs.experiments.spec import ExperimentSpec
+    from pinnvs.learn.data import TransitionConfig
+    from pinnvs.sim.runner import resolve_effects
+
+    for name in ("real", "gazebo"):
+        a, b = E.preset(name, 1, vehicle=0), E.preset(name, 2, vehicle=0)
+        veh = slice(1, None)                    # the first effect is the flight's environment
+        assert [str(e) for e in a[veh]] == [str(e) for e in b[veh]]
+        assert [str(e) for e in E.preset(name, 1, vehicle=3)[veh]] != [str(e) for e in a[veh]]
+    wa, wb = E.preset("real", 1, vehicle=0)[0], E.preset("real", 2, vehicle=0)[0]
+    assert (wa.vx, wa.vy) != (wb.vx, wb.vy) and wa.k_xy == wb.k_xy      # rotor drag: the vehicle's
+    same = [str(e) for e in E.preset("real", np.random.default_rng(7))]
+    assert [str(e) for e in resolve_effects(["real"], np.random.default_rng(7))] == same
+    got = resolve_effects(["real:vehicle=0"], np.random.default_rng(4))
+    assert [str(e) for e in got] == [str(e) for e in E.preset("real", 4, vehicle=0)]
+    assert parse_preset_spec("real:vehicle=2") == ("real", 2) and parse_preset_spec("wind") is None
+    with pytest.raises(ValueError, match="vehicle"):
+        parse_preset_spec("real:vehicle=-1")
+    with pytest.raises(ValueError, match="only 'vehicle=K'"):
+        parse_preset_spec("real:speed=2")
+    # the experiments fly the vehicle whose flights make D
+    assert ExperimentSpec().vehicle == TransitionConfig().real_vehicle == REAL_VEHICLE
+
+
 def test_specs_and_bad_parameters():
     assert E.effects_from_specs(["wind:vx=1.5"])[0].vx == 1.5
     with pytest.raises(ValueError, match="k_xy"):

@@ -8,7 +8,7 @@ from .base import (REGISTRY, CameraTruth, Effect, TruthState, make_effect,  # no
                    parse_effect_spec, register)
 from .catalog import *  # noqa: F401,F403
 from .catalog import __all__ as _catalog_all
-from .presets import PRESETS, preset  # noqa: F401
+from .presets import PRESETS, parse_preset_spec, preset  # noqa: F401
 from .signals import CHANNELS, Signals  # noqa: F401
 
 __all__ = ["REGISTRY", "CameraTruth", "Effect", "TruthState", "make_effect",
@@ -24,8 +24,9 @@ def effects_from_specs(specs, rng=0) -> list[Effect]:
     for spec in specs or ():
         if isinstance(spec, Effect):
             out.append(spec)
-        elif spec in PRESETS:
-            out.extend(preset(spec, gen))
+        elif parse_preset_spec(spec) is not None:
+            name, vehicle = parse_preset_spec(spec)
+            out.extend(preset(name, gen, vehicle=vehicle))
         else:
             out.append(parse_effect_spec(spec))
     return out

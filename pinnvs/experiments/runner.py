@@ -155,7 +155,10 @@ def _estimator(name: str):
 
 def flight_effects(spec: ExperimentSpec) -> list[str]:
     """The ``effects`` argument of :func:`~pinnvs.sim.runner.fly` for a spec."""
-    fx = [] if spec.effects == "none" else [spec.effects]
+    if spec.effects == "none":
+        fx = []
+    else:
+        fx = [spec.effects if spec.vehicle is None else f"{spec.effects}:vehicle={spec.vehicle}"]
     if spec.focal_scale != 1.0:
         fx.append(f"camera_focal:scale={spec.focal_scale!r}")
     return fx

@@ -93,6 +93,11 @@ class ExperimentSpec:
         focal_scale: the flight camera's true focal length over the nominal one (> 0;
             1 = calibrated). Added as a ``camera_focal`` effect on top of ``effects``.
         effects: the effects preset of the flight (``none``, ``real``, ``gazebo``).
+        vehicle: the preset's airframe: its properties drawn from this vehicle seed
+            (:func:`pinnvs.effects.presets.preset`; default
+            :data:`~pinnvs.effects.presets.REAL_VEHICLE`, the vehicle whose flights make the
+            learned models' D), only the wind drawn from ``seed``; None: every flight its own
+            vehicle, drawn from ``seed``.
         estimator: ``perfect``, ``typical`` (white errors) or ``ekf_like`` (wandering errors).
         camera: ``projected`` (the pinhole model) or ``rendered`` (MuJoCo + ArUco).
         reference: the controller of the reference run, on the nominal model (``pid``/``nmpc``).
@@ -112,6 +117,7 @@ class ExperimentSpec:
     gazebo_fraction: float = 0.1
     focal_scale: float = 1.0
     effects: str = "real"
+    vehicle: int | None = 0
     estimator: str = "ekf_like"
     camera: str = "projected"
     reference: str = "pid"
@@ -153,6 +159,9 @@ class ExperimentSpec:
         presets = _effects_presets()
         if self.effects not in presets:
             raise bad("effects", f"must be one of {', '.join(presets)}")
+        if self.vehicle is not None and (isinstance(self.vehicle, bool) or not isinstance(
+                self.vehicle, int) or self.vehicle < 0):
+            raise bad("vehicle", "must be None or an integer >= 0 (a vehicle's seed)")
         if self.estimator not in ESTIMATORS:
             raise bad("estimator", f"must be one of {', '.join(ESTIMATORS)}")
         if self.camera not in CAMERAS:

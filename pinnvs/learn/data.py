@@ -17,12 +17,11 @@ sample per point and component, ``(N_p, 4n+8)``, added to the vector field's tar
 eta[j+s])`` cut from simulated flights flown with the image PID (:mod:`pinnvs.control.pid`):
 landing and tracking tasks (Section V-A) over circles, cardioids and lemniscates of a few radii
 and speeds. Half the flights are "Gazebo" flights (the ``gazebo`` effects preset, a perfect
-estimator) and half "real experiments" (the ``real`` preset, EKF-like estimator errors, and a
-camera whose true focal length is ``s`` times the nominal one, ``s = (1 + e)^U[-1, 1]``
-log-uniform in ``[1 / 1.7038, 1.7038]`` by default: the paper's 70.38 % miscalibration either
-way, set as the ``camera_focal`` effect in place of the preset's own 5 %; with ``s`` below
-about 0.7 the image PID limit-cycles, with ``s`` above 1.4 it loses the narrower view often).
-Both are simulations of ours; nothing here was flown. The learner
+estimator) and half "real experiments" (the ``real`` preset, EKF-like estimator errors): one
+airframe and camera, :data:`pinnvs.effects.presets.REAL_VEHICLE`, the vehicle the experiments
+then fly, each flight with its own wind, as the paper trained on and flew one F450. A spread
+of vehicles (``real_vehicle=None``) or of cameras (``focal_error_max``, e.g. the paper's
+70.38 % either way) is an option. Both are simulations of ours; nothing here was flown. The learner
 never reads the simulator's truth: ``eta`` is :func:`pinnvs.measured.advs_states_from_log` of
 the logged (measured) columns, and a pair is kept only when both ends (and every sample between)
 are valid. ``T`` is the log interval (``s / log_hz``). Held-out flights (the paper's lemniscate
@@ -518,11 +517,22 @@ class TransitionConfig:
             only once centred and moving with the AGV within 0.1 m/s: on an AGV at 0.75-1 m/s
             it did not get down in 20 s, at 0-0.5 m/s it lands in 10-12 s).
         start_offset_max_m: start offset from the AGV, uniform in a disk [m].
-        focal_error_max: ``e``: a real flight's camera has ``f_true = s f`` with
-            ``s = (1 + e)^U[-1, 1]`` (log-uniform; 0.7038: Section VI-D's 70.38 %). Not
+        real_vehicle: the airframe of the real flights: a vehicle seed (default
+            :data:`pinnvs.effects.presets.REAL_VEHICLE`, the vehicle the experiments fly): its
+            drag, motor lag, thrust and torque errors, propellers and camera are the same on
+            every flight, the wind is each flight's own; None: every flight its own vehicle.
+            The paper trained on and flew one F450. Measured (full size, eps = 1, Table II's
+            flight): with every flight its own vehicle and camera the data term only hurt the
+            PINN in the loop (data weight 0.001 / 0.01 / 0.1 / 1: 0.127 / 0.173 / 0.677 /
+            0.820 m DTW; the physics alone 0.122 m).
+        focal_error_max: ``e``: 0 (default): the camera is the vehicle's own. Else a real
+            flight's camera has ``f_true = s f`` with ``s = (1 + e)^U[-1, 1]`` (log-uniform;
+            0.7038: Section VI-D's 70.38 %): each flight another camera. Not
             ``U[1 - e, 1 + e]``: at ``e = 0.7`` that reaches ``s = 0.3``, where the image PID
             (its depth from the marker's apparent size, rotated by the tilt) limit-cycles at
-            3 rad/s RMS body rates; it already does at ``s = 0.5-0.6`` (1-2.5 rad/s).
+            3 rad/s RMS body rates; it already does at ``s = 0.5-0.6`` (1-2.5 rad/s). The
+            paper's 70 % camera is a test of the trained model (Tables IV and V), flown by
+            the experiments, not a property of its training data.
         real_estimator, gazebo_estimator: ``"perfect"``, ``"typical"`` or ``"ekf_like"``
             (:class:`pinnvs.sim.plant.EstimatorNoise`).
         camera: ``"projected"`` or ``"rendered"``.
@@ -555,7 +565,8 @@ class TransitionConfig:
     altitudes_m: tuple[float, ...] = (3.0, 4.0, 5.0)
     land_speeds_mps: tuple[float, ...] = (0.0, 0.25, 0.5)
     start_offset_max_m: float = 0.5
-    focal_error_max: float = 0.7038
+    real_vehicle: int | None = 0
+    focal_error_max: float = 0.0
     real_estimator: str = "ekf_like"
     gazebo_estimator: str = "perfect"
     camera: str = "projected"
@@ -583,6 +594,11 @@ class TransitionConfig:
         if not 0 <= self.gazebo_fraction <= 1:
             raise ValueError(f"TransitionConfig.gazebo_fraction (N_rGazebo / N_r) must be in "
                              f"[0, 1], got {self.gazebo_fraction}")
+        if self.real_vehicle is not None and (isinstance(self.real_vehicle, bool) or not
+                                              isinstance(self.real_vehicle, int)
+                                              or self.real_vehicle < 0):
+            raise ValueError(f"TransitionConfig.real_vehicle must be None or an int >= 0 (a "
+                             f"vehicle's seed), got {self.real_vehicle!r}")
         if not (0 <= self.focal_error_max and math.isfinite(self.focal_error_max)):
             raise ValueError(f"TransitionConfig.focal_error_max must be finite and >= 0, got "
                              f"{self.focal_error_max}")
@@ -625,6 +641,8 @@ def flight_plan(config: TransitionConfig) -> tuple[FlightSpec, ...]:
             yaw0 = float(rng.uniform(-np.pi, np.pi))
             focal = (float((1.0 + config.focal_error_max) ** rng.uniform(-1.0, 1.0))
                      if source == "real" else None)
+            if not config.focal_error_max > 0:
+                focal = None                          # the vehicle's own camera
             if held and j == 0:       # the paper's task (Section VI-B)
                 task, traj, radius, speed, alt = "track", "lemniscate", 1.0, 0.5, 4.0
             else:
@@ -652,14 +670,16 @@ def _estimator_noise(name: str):
 def fly_flight(spec: FlightSpec, config: TransitionConfig, truth: bool = False):
     """Fly one flight of the plan with the image PID; returns its :class:`~pinnvs.logs.FlightLog`.
 
-    The effects are the source's preset drawn from the flight's seed; a ``real`` flight's
-    ``camera_focal`` is replaced by ``CameraFocal(spec.focal_scale)``.
+    The effects are the source's preset drawn from the flight's seed (a ``real`` flight's
+    airframe from ``config.real_vehicle`` where it names one); a ``real`` flight's
+    ``camera_focal`` is replaced by ``CameraFocal(spec.focal_scale)`` where the plan gives one.
     """
     from ..effects.catalog import CameraFocal
     from ..effects.presets import preset
     from ..sim.runner import fly
 
-    fx = preset(spec.source, np.random.default_rng([spec.seed, 0x4658]))     # "FX"
+    fx = preset(spec.source, np.random.default_rng([spec.seed, 0x4658]),       # "FX"
+                vehicle=config.real_vehicle if spec.source == "real" else None)
     if spec.source == "real" and spec.focal_scale is not None:
         fx = [e for e in fx if not isinstance(e, CameraFocal)] + [CameraFocal(spec.focal_scale)]
     est = config.real_estimator if spec.source == "real" else config.gazebo_estimator

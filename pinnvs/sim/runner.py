@@ -86,9 +86,10 @@ def resolve_effects(effects, rng: np.random.Generator | None = None) -> list[Eff
             from ..effects import presets as _presets
         except ImportError:
             _presets = None
-        name = e.partition(":")[0].strip()
-        if _presets is not None and name in getattr(_presets, "PRESETS", {}) and ":" not in e:
-            out.extend(_presets.preset(name, rng if rng is not None else np.random.default_rng(0)))
+        named = None if _presets is None else _presets.parse_preset_spec(e)
+        if named is not None:
+            out.extend(_presets.preset(named[0], rng if rng is not None
+                                       else np.random.default_rng(0), vehicle=named[1]))
         else:
             out.append(base.parse_effect_spec(e))
     return out
