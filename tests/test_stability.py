@@ -144,14 +144,14 @@ def test_loop_kappa_where_the_chapter_says(loop):
 
 
 # --- the converged Gauss-Newton SQP against IPOPT (the 20 ms and learned-model checks) -------
-@pytest.mark.parametrize("T_s, N", [(0.1, 6), (0.02, 30)])
-def test_converged_sqp_reaches_ipopts_optimum(T_s, N):
+@pytest.mark.parametrize("T_s, N, accelerate", [(0.1, 6, 0), (0.02, 30, 0), (0.1, 6, 3)])
+def test_converged_sqp_reaches_ipopts_optimum(T_s, N, accelerate):
     """Two different solvers of the same problem: IPOPT (exact Hessian, interior point) and
-    the RTI's Gauss-Newton step with a line search, iterated; same optimum, from a cold
-    start and from a warm one."""
+    the RTI's Gauss-Newton step with a line search, iterated (plain, or Anderson-accelerated);
+    same optimum, from a cold start and from a warm one."""
     P = S.stability_problem(T_s=T_s, N=N)
     ipopt = IpoptSolver(P, tol=1e-10, options={"mu_init": 1e-3})
-    sqp = S.ConvergedSQP(P)
+    sqp = S.ConvergedSQP(P, accelerate=accelerate)
     for off, h, v in (((60.0, -30.0), 4.5, (0.4, -0.2, 0.1)), ((-110.0, 70.0), 6.0, (1.0, 0.5, -0.3))):
         eta0 = S.initial_state(P.layout, off, h, v)
         eta_d = S.static_target(P, eta0, 4.0)

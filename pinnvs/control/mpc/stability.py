@@ -353,17 +353,49 @@ class ConvergedSQP:
     returned is a true rollout (:class:`_Rollout`), so ``J`` is Eq. 20 of a feasible plan.
     Stops when ``J`` changes by less than ``tol`` (relative) and the inputs by less than
     ``u_tol`` times the box's width, or after ``max_iters`` (then ``success`` False).
+
+    ``accelerate = m > 0``: Anderson acceleration of the damped Gauss-Newton iteration
+    (Walker & Ni, SIAM J. Numer. Anal. 49, 2011) over its last ``m`` steps: the inputs'
+    extrapolation from the secant of the steps taken, projected on the box ``U`` and taken only
+    where its rolled-out cost is below the plain step's (so the cost still falls every
+    iteration, and the stopping rule is unchanged). Where the Gauss-Newton step is a poor
+    model of the cost (a learned model far from an equilibrium: the damped step converges
+    linearly and slowly) it converges in fewer iterations; on the nominal model, where the
+    full step converges in a few, it only costs a rollout an iteration (default 0: off).
     """
 
     def __init__(self, problem: MPCProblem, tol: float = 1e-11, u_tol: float = 1e-7,
-                 max_iters: int = 60, derivatives: str = "auto"):
+                 max_iters: int = 60, derivatives: str = "auto", accelerate: int = 0):
         from .rti import RTISolver
 
+        if accelerate < 0:
+            raise ValueError(f"accelerate must be >= 0 steps, got {accelerate!r}")
         self.problem = problem
         self.rti = RTISolver(problem, derivatives)
         self.rollout = _Rollout(problem)
         self.tol, self.u_tol, self.max_iters = float(tol), float(u_tol), int(max_iters)
+        self.accelerate = int(accelerate)
         self._du_scale = problem.u_hi - problem.u_lo
+
+    def _anderson(self, hist: list, U, U_plain, X_plain, J_plain, eta0, eta_d):
+        """The plain step's ``(U, X, J)`` or, where it costs less, the Anderson extrapolation
+        from the last ``accelerate`` steps in ``hist`` (updated here)."""
+        p = self.problem
+        f = (U_plain - U).ravel()                 # the damped iteration's residual
+        hist.append((U.ravel().copy(), f))
+        del hist[:-(self.accelerate + 1)]
+        if len(hist) < 2:
+            return U_plain, X_plain, J_plain
+        Us = np.array([h[0] for h in hist])
+        Fs = np.array([h[1] for h in hist])
+        dU, dF = np.diff(Us, axis=0).T, np.diff(Fs, axis=0).T
+        gamma = np.linalg.lstsq(dF, f, rcond=None)[0]
+        U_aa = np.clip((U.ravel() + f - (dU + dF) @ gamma).reshape(U.shape), p.u_lo, p.u_hi)
+        X_aa = self.rollout(eta0, U_aa)
+        J_aa = p.cost(X_aa, U_aa, eta_d)
+        if math.isfinite(J_aa) and J_aa < J_plain:
+            return U_aa, X_aa, J_aa
+        return U_plain, X_plain, J_plain
 
     def solve(self, eta0, eta_d, N: int | None = None, warm: Plan | None = None) -> Plan:
         from .ipopt import solve_arguments
@@ -374,6 +406,7 @@ class ConvergedSQP:
         X = self.rollout(eta0, U)
         J = p.cost(X, U, eta_d)
         ok, it, a = False, 0, 1.0
+        hist: list = []
         try:
             for it in range(1, self.max_iters + 1):
                 _, U_gn, _ = self.rti.iterate(X, U, eta_d)
@@ -389,6 +422,9 @@ class ConvergedSQP:
                 if not math.isfinite(J_new) or J_new > J:
                     ok = J_new <= J * (1 + self.tol) if math.isfinite(J_new) else False
                     break
+                if self.accelerate:
+                    U_new, X_new, J_new = self._anderson(hist, U, U_new, X_new, J_new, eta0,
+                                                         eta_d)
                 dJ = abs(J - J_new)
                 du = float(np.max(np.abs(U_new - U) / self._du_scale))
                 X, U, J = X_new, U_new, J_new
