@@ -238,6 +238,27 @@ def test_knode_recovers_the_injected_drag(knode, sets):
     assert r2 > 0.9, r2
 
 
+def test_knode_residual_leaves_the_kinematic_identities_alone(knode, sets):
+    """``d h/dt = h_dot``, ``d r/dt = r_dot`` and the Euler kinematics are identities of the
+    state: KNODE's residual (``residual="accelerations"``, the default) is exactly zero there
+    and nonzero on the accelerations; with ``residual="all"`` it acts everywhere."""
+    from pinnvs.learn.flow import _rate_of
+
+    _, D, H, _ = sets
+    lay = knode.layout
+    kin = [lay.h] + list(range(lay.r.start, lay.r.stop)) + list(range(lay.euler.start,
+                                                                      lay.euler.stop))
+    res = knode.vector_field(H.eta[:50], H.u[:50]) - _rate_of(knode.nominal, H.eta[:50],
+                                                              H.u[:50])
+    assert np.all(res[:, kin] == 0.0)
+    assert np.all(np.abs(res[:, lay.r_dot]).max(axis=0) > 0)
+    every = KNODE(KNODEConfig(hidden=(16, 16), max_iter=20, chunk=20, residual="all")).fit(
+        D, progress=False)
+    res_all = every.vector_field(H.eta[:50], H.u[:50]) - _rate_of(every.nominal, H.eta[:50],
+                                                                  H.u[:50])
+    assert np.abs(res_all[:, kin]).max() > 0
+
+
 def test_pinn_beats_nominal_where_data_carry_the_drag(pinn, sets):
     _, _, H, _ = sets
     scale = rate_scale_of(H)

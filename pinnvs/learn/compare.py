@@ -106,7 +106,13 @@ def training_time_sweep(P_pool, D_pool, H, epsilons=TABLE_III_PAPER["epsilon"],
     for eps in tqdm(epsilons, desc="Table III", disable=not progress):
         N_p, N_r = skewed_sizes(total, eps)
         P = _take_physics(P_pool, N_p, seed)
-        D = D_pool.subset(N_r, seed=seed) if hasattr(D_pool, "subset") else _take(D_pool, N_r)
+        if hasattr(D_pool, "subset"):
+            try:                     # the standard Gazebo share, as the experiments draw it
+                D = D_pool.subset(N_r, seed=seed)
+            except ValueError:       # a small pool (quick mode) lacks it: the pool's own share
+                D = D_pool.subset(N_r, seed=seed, gazebo_fraction="pool")
+        else:
+            D = _take(D_pool, N_r)
         for name, model, kw in (("PINN", PINN(pinn), {"physics": P}),
                                 ("KNODE", KNODE(knode), {})):
             t0 = time.perf_counter()
@@ -182,7 +188,8 @@ def previous_settings():
 
     P: the envelope without its wide tails (roll/pitch rates <= 1 rad/s, moments <= 0.3 N m,
     yaw rate <= 0.3 rad/s, every point drawn evenly), ``T`` uniform on (0, 0.1 s]. The PINN:
-    float64, 2000 iterations, both losses scaled by P's rate spread, data weight 1.
+    float64, 2000 iterations, both losses scaled by P's rate spread, data weight 1, fed
+    ``eta`` and ``u`` as they are (``features="raw"``).
     """
     from .data import Envelope, PhysicsConfig, default_physics_config
 
@@ -190,7 +197,7 @@ def previous_settings():
                    core_fraction=0.0, core_scale=1.0)
     P = default_physics_config(envelope=env, T_max_s=0.1)
     return P, PINNConfig(dtype="float64", max_iter=2000, data_scale="rate", loss_scale="P",
-                         data_weight=1.0)
+                         data_weight=1.0, features="raw")
 
 
 def jacobian_errors(models: dict, eta, u, T: float = 0.02):

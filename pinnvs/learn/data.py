@@ -667,6 +667,27 @@ def _estimator_noise(name: str):
             "ekf_like": EstimatorNoise.ekf_like()}[name]
 
 
+def flight_effects(spec: FlightSpec, config: TransitionConfig) -> list:
+    """The effects :func:`fly_flight` injects into flight ``spec``: the simulated truth, for
+    judging and for the book's captions (no learner reads it)."""
+    from ..effects.catalog import CameraFocal
+    from ..effects.presets import preset
+
+    fx = preset(spec.source, np.random.default_rng([spec.seed, 0x4658]),       # "FX"
+                vehicle=config.real_vehicle if spec.source == "real" else None)
+    if spec.source == "real" and spec.focal_scale is not None:
+        fx = [e for e in fx if not isinstance(e, CameraFocal)] + [CameraFocal(spec.focal_scale)]
+    return fx
+
+
+def true_focal_scale(spec: FlightSpec, config: TransitionConfig) -> float:
+    """The flight camera's true focal length over the nominal one (the simulated truth)."""
+    from ..effects.catalog import CameraFocal
+
+    return float(np.prod([e.scale for e in flight_effects(spec, config)
+                          if isinstance(e, CameraFocal)]))
+
+
 def fly_flight(spec: FlightSpec, config: TransitionConfig, truth: bool = False):
     """Fly one flight of the plan with the image PID; returns its :class:`~pinnvs.logs.FlightLog`.
 
@@ -674,14 +695,9 @@ def fly_flight(spec: FlightSpec, config: TransitionConfig, truth: bool = False):
     airframe from ``config.real_vehicle`` where it names one); a ``real`` flight's
     ``camera_focal`` is replaced by ``CameraFocal(spec.focal_scale)`` where the plan gives one.
     """
-    from ..effects.catalog import CameraFocal
-    from ..effects.presets import preset
     from ..sim.runner import fly
 
-    fx = preset(spec.source, np.random.default_rng([spec.seed, 0x4658]),       # "FX"
-                vehicle=config.real_vehicle if spec.source == "real" else None)
-    if spec.source == "real" and spec.focal_scale is not None:
-        fx = [e for e in fx if not isinstance(e, CameraFocal)] + [CameraFocal(spec.focal_scale)]
+    fx = flight_effects(spec, config)
     est = config.real_estimator if spec.source == "real" else config.gazebo_estimator
     return fly(spec.trajectory, radius_m=spec.radius_m, speed_mps=spec.speed_mps,
                altitude_m=spec.altitude_m, duration_s=spec.duration_s, controller="pid",

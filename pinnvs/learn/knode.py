@@ -6,7 +6,13 @@ continuous time, integrated by RK4 over the step.
 
 ``N`` is a tanh network like the PINN's (:mod:`pinnvs.learn.mlp`), without the ``T`` input;
 ``c, s`` is the per-component scale of the residual rate ``(eta_next - F_N(T, eta, u)) / T`` on
-the training data. Trained on D only (no physics loss), with the loss of the PINN's data term:
+the training data. With ``residual="accelerations"`` (the default) the residual acts on the
+second-order channels only (the climb, pixel and Euler accelerations): ``d h / dt = h_dot``,
+``d r / dt = r_dot`` and the Euler kinematics are identities of the ADVS state, which no
+unmodelled force changes, so a residual there can only learn the measurement noise (a choice
+of ours: the public Online-KNODE-MPC code learns all 13 of its states' residual). The masked
+rows of the last layer and of ``c`` are zero, so the model is the same function on every
+backend and kernel. Trained on D only (no physics loss), with the loss of the PINN's data term:
 ``mean(((F(T_j, eta_j, u_j) - y_j) / (T_j s))^2)``, by the same full-batch L-BFGS, so that a
 training-time comparison measures the models, not the optimisers.
 """
@@ -24,7 +30,9 @@ from .learned import LearnedModel, check_transition_set, data_hash
 from .mlp import Affine, init_layers, layers_to_numpy, layers_to_torch, mlp_forward
 from .train import TrainingSettings
 
-__all__ = ["KNODEConfig", "KNODE"]
+__all__ = ["KNODEConfig", "KNODE", "KNODE_RESIDUALS"]
+
+KNODE_RESIDUALS = ("accelerations", "all")
 
 
 @dataclass(frozen=True)
@@ -34,14 +42,19 @@ class KNODEConfig(TrainingSettings):
 
     Attributes:
         hidden: tanh hidden widths; nominal_model: ``"paper"`` or ``"full"`` (Table I, the
-        nominal camera); rk4_steps_per_s: RK4 steps per second of ``T`` (50: one step at 20 ms).
+        nominal camera); rk4_steps_per_s: RK4 steps per second of ``T`` (50: one step at 20 ms);
+        residual: ``"accelerations"`` (the second-order channels only, the default) or
+        ``"all"`` (every component, as the public KNODE code; module docstring).
     """
 
     hidden: tuple = (64, 64)
     nominal_model: str = "paper"
     rk4_steps_per_s: float = 50.0
+    residual: str = "accelerations"
 
     def __post_init__(self):
+        if self.residual not in KNODE_RESIDUALS:
+            raise ValueError(f"residual must be one of {KNODE_RESIDUALS}, got {self.residual!r}")
         if self.rk4_steps_per_s <= 0:
             raise ValueError(f"rk4_steps_per_s must be > 0, got {self.rk4_steps_per_s}")
         super().__post_init__()
@@ -60,6 +73,17 @@ class KNODE(LearnedModel):
         self.layers = None
         self._torch_layers = {}
         self.in_eta = self.in_u = self.out = None
+
+    def residual_mask(self) -> np.ndarray:
+        """``(4n+8,)`` 1 where the residual acts, 0 elsewhere (``config.residual``)."""
+        lay = self.layout
+        if self.config.residual == "all":
+            return np.ones(lay.size)
+        m = np.zeros(lay.size)
+        m[[lay.h_dot]] = 1.0
+        m[lay.r_dot] = 1.0
+        m[lay.euler_rates] = 1.0
+        return m
 
     def rk4_steps(self, T: float) -> int:
         return max(1, int(np.ceil(T * self.config.rk4_steps_per_s - 1e-9)))
@@ -106,10 +130,19 @@ class KNODE(LearnedModel):
             self.in_u = Affine.fit(data.u, floor=1e-3)
             T_s = np.asarray(data.T_s, float)
             nominal_next = self.nominal.predict(data)
-            self.out = Affine.fit((np.asarray(data.eta_next) - nominal_next) / T_s[:, None],
-                                  floor=cfg.rate_floor)
+            mask = self.residual_mask()
+            out = Affine.fit((np.asarray(data.eta_next) - nominal_next) / T_s[:, None],
+                             floor=cfg.rate_floor)
+            self.out = Affine(out.offset * mask, out.scale)      # no residual where masked
             sizes = (nx + self.n_inputs,) + tuple(int(h) for h in cfg.hidden) + (nx,)
             layers = init_layers(sizes, cfg.seed, dtype, cfg.final_scale)
+            keep = torch.as_tensor(mask, dtype=dtype)
+            with torch.no_grad():                  # masked rows of the last layer: zero ...
+                layers[-1][0].mul_(keep[:, None])
+                layers[-1][1].mul_(keep)
+            # ... and kept there: their gradients are masked too
+            layers[-1][0].register_hook(lambda g: g * keep[:, None])
+            layers[-1][1].register_hook(lambda g: g * keep)
             params = [p for wb in layers for p in wb]
             tens = lambda a: torch.tensor(np.asarray(a, float), dtype=dtype)  # noqa: E731
             eD, uD, yD = tens(data.eta), tens(data.u), tens(data.eta_next)
