@@ -125,6 +125,9 @@ def test_training_plan_follows_the_skewness():
     k = training_plan("knode", epsilon=1.0, n_total=4000, gazebo_fraction=0.1, seed=0,
                       quick=True)
     assert k["N_p"] == 0 and k["N_r"] == 2000            # KNODE trains on D only
+    # the models trained on D alone stop early on D's held-out flights; the PINN does not
+    assert k["config"]["patience"] >= 1 and k["config"]["restore_best"] and k["heldout"]
+    assert p["heldout"] is None and "patience" not in p["config"]
     assert training_plan("datadriven", epsilon=1.0, n_total=4000, gazebo_fraction=0.1,
                          seed=0, quick=True)["config"]["use_physics"] is False
     with pytest.raises(ValueError, match="unknown learned model"):

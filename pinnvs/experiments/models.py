@@ -14,6 +14,15 @@ the classes and data sets of :mod:`pinnvs.learn`:
   seeded by the spec's seed, trained and saved under the store's ``models/`` folder, keyed by
   the same code hash as the results; a later call loads it.
 
+**Early stopping for the models trained on D alone** (KNODE and the data-driven net): they
+stop once their open-loop pixel error at 0.2 s on D's held-out flights
+(:func:`pinnvs.learn.scoring.heldout_metric`; other flights of the same vehicle, never the
+judged one) has not improved for 4 checks, and keep the best weights. Trained to the iteration
+budget they fit D's measurement noise: measured on Table II's flight (full size, eps = 1),
+KNODE flew 1.07 / 2.01 / 1.66 m DTW on seeds 0 / 1 / 2 and, early-stopped, 0.28 / 0.28 /
+0.27 m (its held-out pixel error at 0.5 s 31.6 px against the nominal model's 38.7 px). The
+PINN, which its physics term regularises, trains to its budget.
+
 Our reading of "N_p + N_r = 4000" for the data-driven network of [24], which has no physics
 loss: it is trained on the same ``N_r`` rows of D as the PINN (Fig. 7's factor K then scales
 its ``N_r``); the physics points have no labels it could use.
@@ -27,7 +36,12 @@ import hashlib
 import json
 from pathlib import Path
 
-__all__ = ["experiment_model", "training_plan"]
+__all__ = ["experiment_model", "training_plan", "EARLY_STOP_PATIENCE", "EARLY_STOP_HORIZON_S"]
+
+#: held-out checks without improvement before a model trained on D alone stops (module doc)
+EARLY_STOP_PATIENCE = 4
+#: the horizon of the held-out open-loop pixel error it watches [s]
+EARLY_STOP_HORIZON_S = 0.2
 
 
 def training_plan(name: str, *, epsilon: float, n_total: int, gazebo_fraction: float,
@@ -41,9 +55,13 @@ def training_plan(name: str, *, epsilon: float, n_total: int, gazebo_fraction: f
             "gp": dict(n_inducing=100, train_iter=50) if quick else {}}
     if name not in nets:
         raise ValueError(f"unknown learned model '{name}'; one of {', '.join(nets)}")
+    early = ({"patience": EARLY_STOP_PATIENCE, "restore_best": True}
+             if name in ("knode", "datadriven") else {})
     return {"model": name, "N_p": n_p if name in ("pinn",) else 0, "N_r": n_r,
             "gazebo_fraction": float(gazebo_fraction), "seed": int(seed), "quick": bool(quick),
-            "config": {**nets[name], "seed": int(seed)},
+            "config": {**nets[name], **early, "seed": int(seed)},
+            "heldout": ({"kind": "open_loop", "horizon_s": EARLY_STOP_HORIZON_S}
+                        if early else None),
             "D": dict(n_flights_per_source=2, n_held_out_per_source=1, duration_s=5.0)
             if quick else dict(n_flights_per_source=8, n_held_out_per_source=2,
                                duration_s=20.0)}
@@ -59,8 +77,9 @@ def experiment_model(name: str, *, epsilon: float, n_total: int, gazebo_fraction
     """The ``name`` model trained on ``N_p + N_r = n_total`` points at skewness ``epsilon``
     with a Gazebo share ``gazebo_fraction`` of D (see the module docstring)."""
     from .. import learn
-    from ..learn.data import (PhysicsConfig, TransitionConfig, make_physics_set,
-                              make_transition_set)
+    from ..learn.data import (PhysicsConfig, TransitionConfig, make_held_out_set,
+                              make_physics_set, make_transition_set)
+    from ..learn.scoring import heldout_metric
     from .spec import code_hash
 
     plan = training_plan(name, epsilon=epsilon, n_total=n_total,
@@ -81,11 +100,16 @@ def experiment_model(name: str, *, epsilon: float, n_total: int, gazebo_fraction
     except ValueError:     # a small pool cannot give that Gazebo share of n_r rows
         D = D_pool.subset(n_r, seed=seed, gazebo_fraction="pool")
     model = cls(cfg_cls(**plan["config"]))
+    watch = {}
+    if plan["heldout"] is not None:
+        H = make_held_out_set(TransitionConfig(**plan["D"]), progress=False)
+        watch["heldout"] = heldout_metric(H, plan["heldout"]["kind"],
+                                          plan["heldout"]["horizon_s"])
     if plan["N_p"]:
         P = make_physics_set(PhysicsConfig(N_p=plan["N_p"]))
-        model.fit(D, physics=P, progress=False)
+        model.fit(D, physics=P, progress=False, **watch)
     else:
-        model.fit(D, progress=False)
+        model.fit(D, progress=False, **watch)
     path.parent.mkdir(parents=True, exist_ok=True)
     model.save(path)
     return model
