@@ -241,7 +241,9 @@ def test_knode_recovers_the_injected_drag(knode, sets):
 def test_knode_residual_leaves_the_kinematic_identities_alone(knode, sets):
     """``d h/dt = h_dot``, ``d r/dt = r_dot`` and the Euler kinematics are identities of the
     state: KNODE's residual (``residual="accelerations"``, the default) is exactly zero there
-    and nonzero on the accelerations; with ``residual="all"`` it acts everywhere."""
+    and nonzero on the accelerations, and it does not depend on the input
+    (``residual_inputs="state"``); with ``"all"`` and ``"state_and_input"`` it acts everywhere
+    and on the input."""
     from pinnvs.learn.flow import _rate_of
 
     _, D, H, _ = sets
@@ -252,11 +254,17 @@ def test_knode_residual_leaves_the_kinematic_identities_alone(knode, sets):
                                                               H.u[:50])
     assert np.all(res[:, kin] == 0.0)
     assert np.all(np.abs(res[:, lay.r_dot]).max(axis=0) > 0)
-    every = KNODE(KNODEConfig(hidden=(16, 16), max_iter=20, chunk=20, residual="all")).fit(
-        D, progress=False)
+    # the residual sees the state only: the inputs act as in the nominal model
+    u2 = H.u[:50] + np.random.default_rng(3).normal(size=H.u[:50].shape)
+    res2 = knode.vector_field(H.eta[:50], u2) - _rate_of(knode.nominal, H.eta[:50], u2)
+    np.testing.assert_allclose(res2, res, rtol=0, atol=1e-9 * np.abs(res).max())
+    every = KNODE(KNODEConfig(hidden=(16, 16), max_iter=20, chunk=20, residual="all",
+                              residual_inputs="state_and_input")).fit(D, progress=False)
     res_all = every.vector_field(H.eta[:50], H.u[:50]) - _rate_of(every.nominal, H.eta[:50],
                                                                   H.u[:50])
     assert np.abs(res_all[:, kin]).max() > 0
+    res_all2 = every.vector_field(H.eta[:50], u2) - _rate_of(every.nominal, H.eta[:50], u2)
+    assert np.abs(res_all2 - res_all).max() > 0
 
 
 def test_pinn_beats_nominal_where_data_carry_the_drag(pinn, sets):

@@ -19,9 +19,11 @@ stop once their open-loop pixel error at 0.2 s on D's held-out flights
 (:func:`pinnvs.learn.scoring.heldout_metric`; other flights of the same vehicle, never the
 judged one) has not improved for 4 checks, and keep the best weights. Trained to the iteration
 budget they fit D's measurement noise: measured on Table II's flight (full size, eps = 1),
-KNODE flew 1.07 / 2.01 / 1.66 m DTW on seeds 0 / 1 / 2 and, early-stopped, 0.28 / 0.28 /
-0.27 m (its held-out pixel error at 0.5 s 31.6 px against the nominal model's 38.7 px). The
-PINN, which its physics term regularises, trains to its budget.
+KNODE (its residual then on the state and the input) flew 1.07 / 2.01 / 1.66 m DTW on seeds
+0 / 1 / 2 and, early-stopped, 0.28 / 0.28 / 0.27 m (its held-out pixel error at 0.5 s 31.6 px
+against the nominal model's 38.7 px). The PINN, which its physics term regularises, trains to
+its budget: early-stopped the same way it predicted better open loop (25.7 px at 0.5 s) but
+its horizontal-force B was 41 % off the nominal one and it flew 2.03 m on seed 0.
 
 Our reading of "N_p + N_r = 4000" for the data-driven network of [24], which has no physics
 loss: it is trained on the same ``N_r`` rows of D as the PINN (Fig. 7's factor K then scales

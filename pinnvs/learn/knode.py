@@ -44,15 +44,28 @@ class KNODEConfig(TrainingSettings):
         hidden: tanh hidden widths; nominal_model: ``"paper"`` or ``"full"`` (Table I, the
         nominal camera); rk4_steps_per_s: RK4 steps per second of ``T`` (50: one step at 20 ms);
         residual: ``"accelerations"`` (the second-order channels only, the default) or
-        ``"all"`` (every component, as the public KNODE code; module docstring).
+        ``"all"`` (every component, as the public KNODE code; module docstring);
+        residual_inputs: ``"state"`` (the default: the residual network sees ``eta`` only; the
+        input's columns of its first layer are held at zero, so the model steers with the
+        nominal model's input effects, carried through the flow) or ``"state_and_input"``
+        (``eta`` and ``u``, as the public code). D is flown in closed loop, so its inputs
+        follow its states and cannot tell the network how the inputs act. Measured on Table
+        II's flight (full size, eps = 1, early-stopped, seeds 0 / 1 / 2): with the input
+        0.282 / 0.275 / 0.265 m DTW and the horizontal-force columns of ``B`` 82 % off the
+        nominal ones; without it 0.234 / 0.197 / 0.171 m and 3 % (the nominal model 0.123 /
+        0.118 / 0.111 m).
     """
 
     hidden: tuple = (64, 64)
     nominal_model: str = "paper"
     rk4_steps_per_s: float = 50.0
     residual: str = "accelerations"
+    residual_inputs: str = "state"
 
     def __post_init__(self):
+        if self.residual_inputs not in ("state_and_input", "state"):
+            raise ValueError("residual_inputs must be 'state_and_input' or 'state', got "
+                             f"{self.residual_inputs!r}")
         if self.residual not in KNODE_RESIDUALS:
             raise ValueError(f"residual must be one of {KNODE_RESIDUALS}, got {self.residual!r}")
         if self.rk4_steps_per_s <= 0:
@@ -143,6 +156,12 @@ class KNODE(LearnedModel):
             # ... and kept there: their gradients are masked too
             layers[-1][0].register_hook(lambda g: g * keep[:, None])
             layers[-1][1].register_hook(lambda g: g * keep)
+            if cfg.residual_inputs == "state":          # the input's columns: zero, kept so
+                sees = torch.ones(nx + self.n_inputs, dtype=dtype)
+                sees[nx:] = 0.0
+                with torch.no_grad():
+                    layers[0][0].mul_(sees[None, :])
+                layers[0][0].register_hook(lambda g: g * sees[None, :])
             params = [p for wb in layers for p in wb]
             tens = lambda a: torch.tensor(np.asarray(a, float), dtype=dtype)  # noqa: E731
             eD, uD, yD = tens(data.eta), tens(data.u), tens(data.eta_next)
