@@ -13,8 +13,10 @@ from pinnvs.learn.datafactor import open_loop_data_factor
 from pinnvs.learn.flow import PINNConfig
 from pinnvs.learn.scoring import open_loop_errors
 
+# 2 s flights are all start-up: from an offset start the range ray lands beside the plate for
+# the whole flight (refused, pinnvs.measured), so these start above the AGV
 TINY_D = TransitionConfig(n_flights_per_source=2, n_held_out_per_source=1, duration_s=2.0,
-                          altitudes_m=(4.0,), speeds_mps=(0.5,))
+                          altitudes_m=(4.0,), speeds_mps=(0.5,), start_offset_max_m=0.0)
 TINY_NET = PINNConfig(hidden=(8, 8), max_iter=15, chunk=5)
 
 
