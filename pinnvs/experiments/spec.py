@@ -31,6 +31,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from ..effects.presets import REAL_VEHICLE
+
 __all__ = ["ExperimentSpec", "SpecError", "CONTROLLERS", "MODELS", "LEARNED_MODELS",
            "ESTIMATORS", "CAMERAS", "code_hash"]
 
@@ -117,7 +119,7 @@ class ExperimentSpec:
     gazebo_fraction: float = 0.1
     focal_scale: float = 1.0
     effects: str = "real"
-    vehicle: int | None = 0
+    vehicle: int | None = REAL_VEHICLE
     estimator: str = "ekf_like"
     camera: str = "projected"
     reference: str = "pid"

@@ -21,9 +21,9 @@ estimator) and half "real experiments" (the ``real`` preset, EKF-like estimator 
 airframe and camera, :data:`pinnvs.effects.presets.REAL_VEHICLE`, the vehicle the experiments
 then fly, each flight with its own wind, as the paper trained on and flew one F450. A spread
 of vehicles (``real_vehicle=None``) or of cameras (``focal_error_max``, e.g. the paper's
-70.38 % either way) is an option. Both are simulations of ours; nothing here was flown. The learner
-never reads the simulator's truth: ``eta`` is :func:`pinnvs.measured.advs_states_from_log` of
-the logged (measured) columns, and a pair is kept only when both ends (and every sample between)
+70.38 % either way) is an option. Both are simulations of ours; nothing here was flown.
+The learner never reads the simulator's truth: ``eta`` is
+:func:`pinnvs.measured.advs_states_from_log` of the logged (measured) columns, and a pair is kept only when both ends (and every sample between)
 are valid. ``T`` is the log interval (``s / log_hz``). Held-out flights (the paper's lemniscate
 among them) are kept apart: :func:`make_held_out_set`, never in the pool.
 
@@ -45,6 +45,7 @@ import numpy as np
 
 from ..augmented import INPUT_NAMES, MODELS, StateLayout, advs_derivative, state_from_pose
 from ..camera import marker_corners_world, world_to_camera
+from ..effects.presets import REAL_VEHICLE
 from ..frames import R_BODY_CAM_NOMINAL, euler_to_rotmat
 from ..params import CAMERA, TABLE_I
 from ..quick import pick
@@ -565,7 +566,7 @@ class TransitionConfig:
     altitudes_m: tuple[float, ...] = (3.0, 4.0, 5.0)
     land_speeds_mps: tuple[float, ...] = (0.0, 0.25, 0.5)
     start_offset_max_m: float = 0.5
-    real_vehicle: int | None = 0
+    real_vehicle: int | None = REAL_VEHICLE
     focal_error_max: float = 0.0
     real_estimator: str = "ekf_like"
     gazebo_estimator: str = "perfect"

@@ -205,30 +205,30 @@ class _FlowNet(LearnedModel):
         return self.phi(T, eta, u)
 
     def linearize(self, eta, u, T: float):
-        """Batched ``A = dPhi/deta``, ``B = dPhi/du`` in closed form from the weights (NumPy).
-
-        ``A = I + T diag(s) J_eta diag(1 / s_eta)``, ``B = T diag(s) J_u diag(1 / s_u)`` with
-        ``J = dN/dz`` of :func:`~pinnvs.learn.mlp.mlp_jacobian` (times the features' own
-        Jacobian, :func:`yaw_frame_jacobian`, for ``features="yaw_frame"``); equal to
-        CasADi's (tested).
-        """
+        """Batched ``A = dPhi/deta``, ``B = dPhi/du`` in closed form from the weights (NumPy):
+        ``J = dN/dz`` of :func:`~pinnvs.learn.mlp.mlp_jacobian` turned into ``[A | B]`` by
+        :meth:`flow_jacobian`; equal to CasADi's (tested)."""
         self._require_fitted()
         eta = np.atleast_2d(np.asarray(eta, dtype=float))
         u = np.atleast_2d(np.asarray(u, dtype=float))
         _, J = mlp_jacobian(self.layers, self.features(float(T), eta, u))
+        AB = self.flow_jacobian(J[:, :, 1:], eta, u, T)
         nx = self.layout.size
-        ne = self.in_eta.scale.shape[0]
-        s = self.out.scale[None, :, None] * float(T)
-        Je = J[:, :, 1:1 + ne] / self.in_eta.scale[None, None, :]
-        Ju = J[:, :, 1 + ne:] / self.in_u.scale[None, None, :]
+        return AB[:, :, :nx], AB[:, :, nx:]
+
+    def flow_jacobian(self, dN_dz, eta, u, T: float) -> np.ndarray:
+        """``[dPhi/deta, dPhi/du]`` ``(N, nx, nx + nu)`` from the network's Jacobian with
+        respect to its scaled features (without the ``T`` column), ``dN_dz (N, nx, nz)``:
+        ``I + T diag(s) dN/dz diag(1 / s_in) dg/d(eta, u)``, ``dg`` the features' own Jacobian
+        (:func:`yaw_frame_jacobian`; the identity for ``features="raw"``). Shared by
+        :meth:`linearize` and the RTI's compiled kernel."""
+        nx = self.layout.size
+        inv_in = 1.0 / np.concatenate([self.in_eta.scale, self.in_u.scale])
+        AB = (self.out.scale * float(T))[None, :, None] * dN_dz * inv_in[None, None, :]
         if self.config.features == "yaw_frame":
-            G = yaw_frame_jacobian(eta, u, self.layout)          # (N, ne + nu, nx + nu)
-            Jz = np.concatenate([Je, Ju], axis=2) @ G
-            Je, Ju = Jz[:, :, :nx], Jz[:, :, nx:]
-        A = s * Je
-        A += np.eye(nx)[None]
-        B = s * Ju
-        return A, B
+            AB = AB @ yaw_frame_jacobian(eta, u, self.layout)
+        AB[:, :, :nx] += np.eye(nx)[None]
+        return AB
 
     # --- training ----------------------------------------------------------------------------
     def _fit_scalings(self, P, D):
@@ -317,7 +317,8 @@ class _FlowNet(LearnedModel):
         torch.set_num_threads(cfg.threads)
         try:
             self._fit_scalings(physics, data)
-            sizes = (1 + self.in_eta.scale.shape[0] + self.n_inputs,) + tuple(int(h) for h in cfg.hidden) + (nx,)
+            n_in = 1 + self.in_eta.scale.shape[0] + self.n_inputs     # T, features of eta, u
+            sizes = (n_in,) + tuple(int(h) for h in cfg.hidden) + (nx,)
             layers = init_layers(sizes, cfg.seed, dtype, cfg.final_scale)
             params = [p for wb in layers for p in wb]
             loss_fn = self._loss_fn(layers, physics, data, dtype)

@@ -394,30 +394,21 @@ class _FlowNetKernel:
 
 class _FeatureFlowNetKernel:
     """A flow net fed features that are not affine in ``(eta, u)`` (``features="yaw_frame"``):
-    the features and their Jacobian in NumPy (:meth:`~pinnvs.learn.flow._FlowNet.features`,
-    :func:`~pinnvs.learn.flow.yaw_frame_jacobian`), the network and its Jacobian in C
-    (``pinnvs_mlp_fj``), chained in one batched product."""
+    the network and its Jacobian in C (``pinnvs_mlp_fj``), the features and the chain to
+    ``[A | B]`` in NumPy (the model's own :meth:`~pinnvs.learn.flow._FlowNet.features` and
+    :meth:`~pinnvs.learn.flow._FlowNet.flow_jacobian`)."""
 
     def __init__(self, model, T_s: float, lib, dgemm):
         self.model, self.T = model, float(T_s)
         self.mlp = _MLP(model.layers, j0=1)            # no Jacobian column for T
         self.lib, self.dgemm = lib, dgemm
-        self.nx = model.layout.size
-        self.inv_scale = 1.0 / np.concatenate([model.in_eta.scale, model.in_u.scale])
-        self.s_out = model.out.scale * self.T
-        self.c_out = model.out.offset * self.T
 
     def __call__(self, eta, u):
-        from ...learn.flow import yaw_frame_jacobian
-
         m = self.model
         Z = np.ascontiguousarray(m.features(self.T, eta, u), dtype=float)
         Y, G = _mlp_fj(self.lib, self.dgemm, self.mlp, Z)          # (N, nx), (N, nx, nz - 1)
-        F = eta + self.c_out + self.s_out * Y
-        J = (self.s_out[None, :, None] * G * self.inv_scale[None, None, :]) \
-            @ yaw_frame_jacobian(eta, u, m.layout)
-        J[:, :, :self.nx] += np.eye(self.nx)[None]
-        return F, J
+        F = eta + self.T * m.out.from_unit(Y)                      # Phi (Eq. 19)
+        return F, m.flow_jacobian(G, eta, u, self.T)
 
 
 def _mlp_fj(lib, dgemm, mlp: _MLP, Z: np.ndarray):
