@@ -100,7 +100,7 @@ from .control.base import Observation
 from .frames import R_BODY_CAM_NOMINAL, quat_to_rotmat, rotmat_to_euler
 from .params import TABLE_I, MultirotorParams
 
-__all__ = ["ADVSStateEstimator", "MarkerFocalEstimator", "marker_coords", "range_footprint_px",
+__all__ = ["ADVSStateEstimator", "MarkerFocalEstimator", "camera_climb_rate_mps", "marker_coords", "range_footprint_px",
            "advs_states_from_log", "smooth_pixel_states", "attitude_at", "level_pixels_batch",
            "estimate_image_latency_s", "image_latency_from_log", "LATENCY_GRID_S", "advs_input", "advs_inputs_from_log",
            "wrench_from_advs_input", "euler_rates_from_body_rates", "marker_height_m",
@@ -134,6 +134,15 @@ def euler_rates_from_body_rates(euler, w_body) -> np.ndarray:
     cf, sf, ct = math.cos(phi), math.sin(phi), math.cos(theta)
     a = q * sf + r * cf
     return np.array([p + a * math.tan(theta), q * cf - r * sf, a / ct])
+
+
+def camera_climb_rate_mps(v_world_mps, R_world_body: np.ndarray, w_body_radps,
+                          t_body_cam_m) -> float:
+    """The camera's climb rate [m/s]: ``h_dot = v_z + (R (w x t_bc))_z``, the body's vertical
+    velocity plus the lever arm's turn (world z up)."""
+    return float(np.asarray(v_world_mps, dtype=float)[2]) + float(
+        R_world_body[2] @ np.cross(np.asarray(w_body_radps, dtype=float),
+                                   np.asarray(t_body_cam_m, dtype=float)))
 
 
 def range_height_m(range_m: float, R_world_body: np.ndarray, t_body_cam_m, t_body_range_m
@@ -598,7 +607,7 @@ class ADVSStateEstimator:
         w = np.asarray(obs.w_body, dtype=float)
         t_bc = (np.asarray(obs.t_body_cam_m, dtype=float) if self.t_body_cam_m is None
                 else self.t_body_cam_m)
-        h_dot = float(obs.v_world[2]) + float(R[2] @ np.cross(w, t_bc))
+        h_dot = camera_climb_rate_mps(obs.v_world, R, w, t_bc)
         if self._image_t is None or image_t > self._image_t:
             if self.focal is not None and obs.visible:     # before the frame is turned with f
                 uv = np.asarray(obs.uv_px, dtype=float).reshape(-1, 2)

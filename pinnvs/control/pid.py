@@ -238,10 +238,11 @@ class ImagePID(Controller):
         if self.focal is None:      # (measured imports control.base: not at module level)
             from ..measured import MarkerFocalEstimator
             self.focal = MarkerFocalEstimator(prm.camera.f_px, prm.camera.marker_size_m)
+        from ..measured import camera_climb_rate_mps
         R_wb = self._hist[-1][2]
         t_bc = np.asarray(obs.t_body_cam_m, dtype=float)
         v = np.asarray(obs.v_world, dtype=float)
-        h_dot = float(v[2]) + float(R_wb[2] @ np.cross(np.asarray(obs.w_body, float), t_bc))
+        h_dot = camera_climb_rate_mps(v, R_wb, obs.w_body, t_bc)
         self.focal.update(obs.t, obs.image_t - self.image_delay_s, obs.uv_px, R_img, R_wb,
                           float(obs.range_m), v, h_dot, t_bc)
         return self.focal.f_est_px
