@@ -124,7 +124,7 @@ def test_a_flight_that_lost_the_marker_is_not_judged(tmp_path):
     assert len(flown) > 0
     lost_rows = flown[flown["path"] == lost_path]
     assert len(lost_rows) > 0 and (lost_rows["verdict"] == "not checkable").all()
-    assert lost_rows["reason"].str.contains("in view only 40 %").all()
+    assert lost_rows["reason"].str.contains(r"marker lost \(in view under 90 %\) in").all()
     kept = flown[flown["path"] != lost_path]
     assert kept["verdict"].isin(["reproduced", "differs"]).all() and len(kept) > 0
     # the threshold itself, on a bare cell
@@ -150,8 +150,48 @@ def test_table7_marks_a_cell_that_lost_the_marker(tmp_path):
                           "visible_fraction": 0.5 if s == lost else 1.0})
     t7 = item_table("table7", store, quick=True)
     cells = t7.iloc[:, 1:].to_numpy().ravel()
-    assert sum("not checkable (50 % in view)" in c for c in cells) >= 1
+    assert sum("not checkable (1/1 lost)" in c for c in cells) >= 1
     assert any(c.endswith("/ 50") for c in cells)             # 0.15 / 0.3 = 50 %
+
+
+def test_a_cell_leaves_out_the_runs_that_lost_the_marker(tmp_path):
+    """Of a cell's five seeds, two lose the marker (one in its own flight, one in its
+    reference): the cell is judged on the other three, says that two were left out, and its
+    mean is theirs; with three of five lost it is not checkable. Fig. 5's heatmap cells
+    follow the same rule."""
+    from pinnvs.experiments.paper import grid
+    from pinnvs.experiments.results import collect, heatmap_cells, item_table, verdict
+    from pinnvs.experiments.store import ResultStore
+
+    spec = grid("table4", quick=True)[0]
+    runs = [spec.replace(seed=k) for k in range(5)]
+    for n_lost, want in ((2, "reproduced"), (3, "not checkable")):
+        store = ResultStore(tmp_path / f"lost{n_lost}")
+        for k, s in enumerate(runs):
+            store.put(s, {"dtw_m": 0.15 if k >= n_lost else 9.0, "rms_m": 0.2, "status": "ok",
+                          "n_fallbacks": 0, "visible_fraction": 0.3 if k == 0 else 1.0})
+            store.put(s.reference_spec(), {"dtw_m": 0.3, "rms_m": 0.2, "status": "ok",
+                                           "n_fallbacks": 0,
+                                           "visible_fraction": 0.3 if k == 1 else 1.0})
+            if n_lost == 3 and k == 2:      # a third run: its flight saw 89 % only
+                store.put(s, {"dtw_m": 9.0, "rms_m": 0.2, "status": "ok", "n_fallbacks": 0,
+                              "visible_fraction": 0.89})
+        cell = collect(runs, store, lambda s: 0)[0]
+        assert (cell.n, cell.lost) == (5 - n_lost, n_lost)
+        assert cell.mean == 50.0 and cell.in_view == 1.0         # 0.15 / 0.3, kept runs only
+        v, why = verdict(50.0, cell, tol_points=5.0)
+        assert v == want
+        assert (f"{n_lost} of 5 runs left out" in why) == (n_lost == 2)
+        assert cell.text().endswith("lost the marker)")
+    df = item_table("table4", ResultStore(tmp_path / "lost2"), quick=True)   # seed 0 only
+    assert (df["here [%]"] == "— (1 lost the marker)").sum() == 1
+    # Fig. 5's heatmap: one row per cell of its grid; none in the store yet -> NaN, n = 0
+    h = heatmap_cells("table5", ResultStore(tmp_path / "empty"), quick=True)
+    assert len(h) == len({(s.model, s.trajectory, s.speed_mps, s.radius_m)
+                          for s in grid("table5", quick=True)})
+    assert h.percent_dtw.isna().all() and (h.n == 0).all() and not h.checkable.any()
+    with pytest.raises(ValueError, match="heatmaps are drawn for table5"):
+        heatmap_cells("table2", store, quick=True)
 
 
 def test_fig7_judges_the_in_view_share_of_its_searches(tmp_path):

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -138,3 +139,51 @@ def test_nominal_nmpc_reference_reports_its_fallbacks(tmp_path):
     outer = {k: v for k, v in ticks.items() if k != "solver_failures"}
     assert sum(outer.values()) == 150                       # 3 s at 50 Hz, every tick counted
     assert out.n_fallbacks == sum(v for k, v in outer.items() if k != "solver")
+
+
+def test_code_hash_leaves_out_only_the_modules_that_read_results(tmp_path):
+    """A copy of the package hashes as the package does; an edit to the tables from the store
+    (``experiments/results.py``) keeps the hash, an edit to a module that flies changes it."""
+    import shutil
+
+    import pinnvs
+    from pinnvs.experiments.spec import NOT_IN_RESULTS, code_hash, package_hash
+
+    src = Path(pinnvs.__file__).resolve().parent
+    copy = tmp_path / "pinnvs"
+    shutil.copytree(src, copy, ignore=shutil.ignore_patterns("__pycache__", "*.so", "*.c"))
+    assert package_hash(copy) == code_hash()
+    for rel in NOT_IN_RESULTS:
+        assert (copy / rel).is_file(), rel                       # no stale name in the list
+    with open(copy / "experiments" / "results.py", "a") as f:
+        f.write("\n# a new way to judge a table\n")
+    assert package_hash(copy) == code_hash()
+    with open(copy / "experiments" / "runner.py", "a") as f:
+        f.write("\n# a change to how a flight is flown\n")
+    assert package_hash(copy) != code_hash()
+
+
+def test_a_flight_imports_none_of_the_modules_left_out_of_the_code_hash(tmp_path):
+    """What :data:`NOT_IN_RESULTS` leaves out of the key must not take part in a result: a
+    fresh process that runs a spec (NMPC and its reference) through the store, and imports
+    the sweep and Fig. 7's search, has loaded none of those modules."""
+    import subprocess
+    import sys
+
+    code = f"""
+import sys
+from pinnvs.experiments import fig7, datafactor, sweep          # noqa: F401
+from pinnvs.experiments.runner import run_spec
+from pinnvs.experiments.spec import ExperimentSpec, NOT_IN_RESULTS
+from pinnvs.experiments.store import ResultStore
+spec = ExperimentSpec(trajectory="circle", controller="nmpc", reference="nmpc", quick=True,
+                      duration_s=3.0, camera="projected")
+out = run_spec(spec, ResultStore({str(tmp_path)!r}, code="c0"))
+assert out.dtw_m >= 0.0
+mods = ["pinnvs." + r[:-3].replace("/", ".") for r in NOT_IN_RESULTS]
+print(sorted(m for m in mods if m in sys.modules))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "[]"

@@ -6,11 +6,13 @@ verdict and its reason. A cell's verdict (:func:`verdict`):
 
 * *not checkable yet*: no run of the cell is in the store (the reason names what this build
   lacks, from :func:`~pinnvs.experiments.runner.availability`);
-* *not checkable*: a flight of the cell, or its reference flight, had the marker in view for
-  less than :data:`MIN_IN_VIEW` of its samples. Visual servoing is judged while it servos: a
-  vehicle that has lost the marker flies on its estimate's drift, and the DTW of that flight,
-  or a %DTW divided by it, measures the loss, not the controller (Table IV's camera 70 % off,
-  chapter 9);
+* *not checkable*: the marker was lost in more than half of the cell's runs. A run whose
+  flight, or whose reference flight, had the marker in view for less than :data:`MIN_IN_VIEW`
+  of its samples is left out of the cell's mean, and counted (:attr:`Cell.lost`). Visual
+  servoing is judged while it servos: a vehicle that has lost the marker flies on its
+  estimate's drift, and the DTW of that flight, or a %DTW divided by it, measures the loss,
+  not the controller (Table IV's camera 70 % off, chapter 9). A cell judged with runs left
+  out says how many in its reason;
 * *reproduced*: ``|ours - paper| <= tol``, with ``tol = max(tol_points, CI half-width)``, where
   the chapter sets ``tol_points`` from the measured seed-to-seed spread of %DTW;
 * *differs*: otherwise.
@@ -29,7 +31,8 @@ from .runner import availability, lookup
 from .spec import ExperimentSpec
 from .store import ResultStore
 
-__all__ = ["Cell", "cell_stats", "verdict", "collect", "item_table", "short_reason",
+__all__ = ["Cell", "cell_stats", "verdict", "collect", "item_table", "heatmap_cells",
+           "short_reason",
            "summarise_verdicts", "NAMES", "MIN_IN_VIEW"]
 
 #: the least share of a flight's samples with the marker in view for its %DTW to be judged
@@ -49,8 +52,10 @@ class Cell:
         mean: their mean [%] (NaN when empty).
         ci95: 95 % confidence half-width of the mean [%] (NaN for n < 2).
         missing: why the cell's runs are absent (``None`` when all are there).
-        in_view: the least share of samples with the marker in view over the cell's flights
-            and their reference flights (NaN: not recorded).
+        in_view: the least share of samples with the marker in view over the flights behind
+            ``values`` and their reference flights (NaN: not recorded).
+        lost: runs of the cell left out of ``values`` because the marker was lost (their
+            flight's or their reference's in-view share under :data:`MIN_IN_VIEW`).
     """
 
     values: tuple[float, ...] = ()
@@ -58,52 +63,70 @@ class Cell:
     ci95: float = math.nan
     missing: str | None = None
     in_view: float = math.nan
+    lost: int = 0
 
     @property
     def n(self) -> int:
         return len(self.values)
 
+    @property
+    def mostly_lost(self) -> bool:
+        """More than half of the cell's runs lost the marker."""
+        return self.lost > self.n
+
     def text(self, fmt: str = ".1f") -> str:
         if self.n == 0:
-            return "—"
+            return f"— ({self.lost} lost the marker)" if self.lost else "—"
+        lost = f", {self.lost} lost the marker" if self.lost else ""
         if self.n == 1 or not math.isfinite(self.ci95):
-            return f"{self.mean:{fmt}} (n = 1)"
-        return f"{self.mean:{fmt}} ± {self.ci95:{fmt}} (n = {self.n})"
+            return f"{self.mean:{fmt}} (n = 1{lost})"
+        return f"{self.mean:{fmt}} ± {self.ci95:{fmt}} (n = {self.n}{lost})"
 
 
-def cell_stats(values, missing: str | None = None, in_view: float = math.nan) -> Cell:
+def cell_stats(values, missing: str | None = None, in_view: float = math.nan,
+               lost: int = 0) -> Cell:
     """Mean and Student-t 95 % half-width of ``values``; ``in_view`` the least in-view share
-    of the flights behind them."""
+    of the flights behind them, ``lost`` the runs left out because the marker was lost."""
     v = tuple(float(x) for x in values)
     if not v:
-        return Cell(missing=missing)
+        return Cell(missing=missing, in_view=float(in_view), lost=int(lost))
     mean = float(np.mean(v))
     ci = math.nan
     if len(v) > 1:
         from scipy import stats
         ci = float(stats.t.ppf(0.975, len(v) - 1) * np.std(v, ddof=1) / math.sqrt(len(v)))
-    return Cell(v, mean, ci, missing, float(in_view))
+    return Cell(v, mean, ci, missing, float(in_view), int(lost))
 
 
 def verdict(paper: float, cell: Cell, tol_points: float) -> tuple[str, str]:
     """``(verdict, reason)`` of one cell (see the module docstring)."""
-    if cell.n == 0:
+    if cell.n == 0 and cell.lost == 0:
         return "not checkable yet", (cell.missing or "no run in the store")
+    if cell.mostly_lost:
+        return "not checkable", (f"marker lost (in view under {100 * MIN_IN_VIEW:.0f} %) in "
+                                 f"{cell.lost} of {cell.lost + cell.n} runs")
     if cell.in_view < MIN_IN_VIEW:
         return "not checkable", (f"marker in view only {100 * cell.in_view:.0f} % of a flight "
                                  f"(judged from {100 * MIN_IN_VIEW:.0f} %)")
     tol = max(tol_points, cell.ci95 if math.isfinite(cell.ci95) else 0.0)
     diff = cell.mean - paper
+    left = (f"; {cell.lost} of {cell.lost + cell.n} runs left out (marker lost)"
+            if cell.lost else "")
     if abs(diff) <= tol:
-        return "reproduced", f"within {tol:.1f} points"
-    return "differs", f"{diff:+.1f} points (tolerance {tol:.1f})"
+        return "reproduced", f"within {tol:.1f} points{left}"
+    return "differs", f"{diff:+.1f} points (tolerance {tol:.1f}){left}"
 
 
 def collect(specs: list[ExperimentSpec], store: ResultStore, key) -> dict:
-    """``key(spec) -> cell id``; returns ``{cell id: Cell}`` of the %DTW in the store."""
+    """``key(spec) -> cell id``; returns ``{cell id: Cell}`` of the %DTW in the store.
+
+    A run whose flight or reference flight had the marker in view under :data:`MIN_IN_VIEW`
+    of the time is counted in the cell's ``lost``, not in its values (module docstring).
+    """
     vals: dict = defaultdict(list)
     why: dict = {}
     seen: dict = {}
+    lost: dict = defaultdict(int)
     for s in specs:
         o = lookup(s, store)
         k = key(s)
@@ -111,12 +134,16 @@ def collect(specs: list[ExperimentSpec], store: ResultStore, key) -> dict:
         if o is None:
             why.setdefault(k, availability(s) or availability(s.reference_spec())
                            or "not yet run (make reproduce)")
-        else:
-            vals[k].append(o.percent_dtw)
-            seen[k] = min(seen.get(k, math.inf), o.visible_fraction,
-                          o.reference_visible_fraction)
+            continue
+        share = min(o.visible_fraction, o.reference_visible_fraction)
+        if share < MIN_IN_VIEW:
+            lost[k] += 1
+            continue
+        vals[k].append(o.percent_dtw)
+        seen[k] = min(seen.get(k, math.inf), share)
     seen = {k: (v if math.isfinite(v) else math.nan) for k, v in seen.items()}
-    return {k: cell_stats(v, why.get(k), seen.get(k, math.nan)) for k, v in vals.items()}
+    return {k: cell_stats(v, why.get(k), seen.get(k, math.nan), lost.get(k, 0))
+            for k, v in vals.items()}
 
 
 def short_reason(why: str | None) -> str:
@@ -199,13 +226,32 @@ def item_table(item: str, store: ResultStore, quick: bool, tol_points: float = 1
             row = {"Gazebo / exp.": f"{round(100 * g)}/{round(100 * (1 - g))}"}
             for v in SPEEDS_MPS:
                 c = cells.get((g, v), Cell())
-                ours = ("—" if c.n == 0 else
-                        f"not checkable ({100 * c.in_view:.0f} % in view)"
-                        if c.in_view < MIN_IN_VIEW else f"{c.mean:.0f}")
+                ours = ("—" if c.n == 0 and c.lost == 0 else
+                        f"not checkable ({c.lost}/{c.lost + c.n} lost)"
+                        if c.mostly_lost else
+                        f"{c.mean:.0f} ({c.lost}/{c.lost + c.n} lost)"
+                        if c.lost else f"{c.mean:.0f}")
                 row[f"{v:g} m/s"] = f"{paper[(g, v)]:g} / {ours}"
             out.append(row)
         return pd.DataFrame(out)
     raise ValueError(f"no paper table for item '{item}'")
+
+
+def heatmap_cells(item: str, store: ResultStore, quick: bool) -> pd.DataFrame:
+    """Fig. 5's (``table5``) or Fig. 6's (``fig6``) heatmaps: one row per method, path, speed
+    and radius, with the cell's mean %DTW over the runs that kept the marker (``percent_dtw``,
+    NaN where none did or none is in the store), their count ``n``, the runs ``lost`` and
+    ``checkable`` (some run kept the marker and no more than half lost it)."""
+    if item not in ("table5", "fig6"):
+        raise ValueError(f"heatmaps are drawn for table5 (Fig. 5) and fig6, not '{item}'")
+    cells = collect(grid(item, quick), store,
+                    lambda s: (s.model, s.trajectory, s.speed_mps, s.radius_m))
+    rows = [{"model": m, "trajectory": tr, "speed_mps": v, "radius_m": r,
+             "percent_dtw": c.mean if c.n and not c.mostly_lost else math.nan,
+             "n": c.n, "lost": c.lost, "checkable": bool(c.n and not c.mostly_lost)}
+            for (m, tr, v, r), c in sorted(cells.items())]
+    return pd.DataFrame(rows, columns=["model", "trajectory", "speed_mps", "radius_m",
+                                       "percent_dtw", "n", "lost", "checkable"])
 
 
 def _eps(e: float) -> str:

@@ -6,7 +6,7 @@ camera's focal error, seed), the controller and the model it uses, and the model
 (skewness ``epsilon = N_r / N_p``, ``N_p + N_r``, the Gazebo share of ``D``). Its
 :meth:`~ExperimentSpec.key` is the SHA-256 of its canonical JSON together with a hash of the
 ``pinnvs`` source (:func:`code_hash`): a result is reused only for the same spec *and* the same
-code.
+code (the modules that only read results, :data:`NOT_IN_RESULTS`, are not part of it).
 
 The spec also names its **reference** (``"pid"`` or ``"nmpc"``): the run whose DTW the %DTW
 divides by. The reference of a spec is the same flight (path, effects, camera, seed) flown by
@@ -34,7 +34,7 @@ from typing import Any
 from ..effects.presets import REAL_VEHICLE
 
 __all__ = ["ExperimentSpec", "SpecError", "CONTROLLERS", "MODELS", "LEARNED_MODELS",
-           "ESTIMATORS", "CAMERAS", "code_hash"]
+           "ESTIMATORS", "CAMERAS", "code_hash", "package_hash", "NOT_IN_RESULTS"]
 
 #: controllers a spec may name: the image PID (``pinnvs.control.pid``) and the NMPC
 CONTROLLERS = ("pid", "nmpc")
@@ -56,16 +56,31 @@ def _effects_presets() -> tuple[str, ...]:
     return ("none",) + tuple(sorted(PRESETS))
 
 
+#: modules of ``pinnvs`` that read results and never make one (the command line, the tables
+#: from the store): left out of :func:`code_hash`, so that a change to how a table is judged
+#: keeps the hours of flights it judges. ``tests/test_experiments_spec.py`` checks that a
+#: flight, a sweep and Fig. 7's search import none of them.
+NOT_IN_RESULTS = ("__main__.py", "cli.py", "experiments/cli.py", "experiments/results.py")
+
+
 @functools.lru_cache(maxsize=1)
 def code_hash() -> str:
-    """SHA-256 over every ``*.py`` file of the ``pinnvs`` package (paths and bytes, sorted).
+    """SHA-256 over every ``*.py`` file of the ``pinnvs`` package (paths and bytes, sorted)
+    but those of :data:`NOT_IN_RESULTS` (:func:`package_hash` of this package).
 
     Computed once per process: a result is cached for the code that made it.
     """
-    root = Path(__file__).resolve().parents[1]
+    return package_hash(Path(__file__).resolve().parents[1])
+
+
+def package_hash(root: Path) -> str:
+    """SHA-256 over the ``*.py`` files under ``root`` (a copy of the ``pinnvs`` package):
+    each file's path relative to ``root`` and its bytes, in sorted order, leaving out
+    :data:`NOT_IN_RESULTS` and ``__pycache__``."""
+    root = Path(root)
     h = hashlib.sha256()
     for p in sorted(root.rglob("*.py")):
-        if "__pycache__" in p.parts:
+        if "__pycache__" in p.parts or p.relative_to(root).as_posix() in NOT_IN_RESULTS:
             continue
         h.update(p.relative_to(root).as_posix().encode())
         h.update(b"\0")
