@@ -152,6 +152,13 @@ def test_table7_marks_a_cell_that_lost_the_marker(tmp_path):
     cells = t7.iloc[:, 1:].to_numpy().ravel()
     assert sum("not checkable (1/1 lost)" in c for c in cells) >= 1
     assert any(c.endswith("/ 50") for c in cells)             # 0.15 / 0.3 = 50 %
+    # the same cells one per row, each with its verdict
+    rows = item_table("table7_cells", store, quick=True)
+    assert len(rows) == t7.shape[0] * (t7.shape[1] - 1)
+    flown = rows[rows["verdict"] != "not checkable yet"]
+    assert len(flown) == len({(s.gazebo_fraction, s.speed_mps) for s in specs})
+    assert (flown["verdict"] == "not checkable").sum() == 1
+    assert flown["here [%]"].str.startswith("50.0").sum() == len(flown) - 1
 
 
 def test_a_cell_leaves_out_the_runs_that_lost_the_marker(tmp_path):

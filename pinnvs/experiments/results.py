@@ -171,9 +171,12 @@ def _rows(cells: dict, paper: dict, tol_points: float, label, quick: bool) -> pd
 
 def item_table(item: str, store: ResultStore, quick: bool, tol_points: float = 10.0
                ) -> pd.DataFrame:
-    """The paper's numbers of ``item`` beside ours from ``store`` (module docstring)."""
+    """The paper's numbers of ``item`` beside ours from ``store`` (module docstring).
+
+    ``table7`` is Table VII's layout (paper / ours in each cell); ``table7_cells`` the same
+    cells one per row, each with its verdict."""
     P = PRINTED
-    specs = grid(item, quick)
+    specs = grid("table7" if item == "table7_cells" else item, quick)
     if item == "table2":
         cells = collect(specs, store, lambda s: (s.model, s.epsilon))
         paper = {(m, e): P["table2"][m][i] for m in ("pinn", "knode")
@@ -216,6 +219,14 @@ def item_table(item: str, store: ResultStore, quick: bool, tol_points: float = 1
             rows.append({"path": tr, "paper K [%]": paper_k, "here K [%]": text,
                          "verdict": v, "reason": r})
         return pd.DataFrame(rows)
+    if item == "table7_cells":      # Table VII's cells one per row, each with its verdict
+        cells = collect(specs, store, lambda s: (s.gazebo_fraction, s.speed_mps))
+        paper = {(g, v): P["table7"]["pinn"][i][j]
+                 for i, g in enumerate(P["table7"]["gazebo_fraction"])
+                 for j, v in enumerate(SPEEDS_MPS)}
+        return _rows(cells, paper, tol_points, lambda k: {
+            "Gazebo / exp.": f"{round(100 * k[0])}/{round(100 * (1 - k[0]))}",
+            "speed [m/s]": k[1]}, quick)
     if item == "table7":
         cells = collect(specs, store, lambda s: (s.gazebo_fraction, s.speed_mps))
         paper = {(g, v): P["table7"]["pinn"][i][j]
