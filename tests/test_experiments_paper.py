@@ -248,12 +248,25 @@ def test_fig7_search_records_the_least_in_view_share(tmp_path, monkeypatch):
                        0.95)
 
     monkeypatch.setattr(fig7, "lookup", lookup)
+    monkeypatch.setattr(fig7, "data_capacity", lambda *a, **k: 10 ** 9)   # D is no bound
     out = fig7.fig7_factors(store, quick=True, n_max=64000, rel_tol=0.02, progress=False)
     doc = json.loads(fig7.fig7_path(store, quick=True).read_text())
     assert len(doc) == len(out) > 0
     for d in doc:
         assert d["K_percent"] == pytest.approx(50.0, abs=5.0)   # n* = 6000 of 4000
         assert d["in_view_min"] == (0.4 if d["trajectory"] == "circle" else 0.95)
+        assert (d["n_max"], d["n_max_by"]) == (64000, "n_max")
+    # D's pool gives the rows of N = 5000 at most: the search stops there, not reached
+    monkeypatch.setattr(fig7, "data_capacity", lambda *a, **k: 5000)
+    fig7.fig7_factors(store, quick=True, n_max=64000, rel_tol=0.02, progress=False)
+    doc = json.loads(fig7.fig7_path(store, quick=True).read_text())
+    for d in doc:
+        assert d["K_percent"] is None and d["n_star"] is None
+        assert max(n for n, _ in d["evaluations"]) == 5000
+        assert (d["n_max"], d["n_max_by"]) == (5000, "D's pool")
+    from pinnvs.experiments.results import item_table
+    df = item_table("fig7", store, quick=True)
+    assert df["here K [%]"].str.contains(r"not reached by N = 5000 \(D's pool\)").all()
 
 
 def test_tables_show_nothing_of_ours_without_runs(tmp_path):
@@ -359,3 +372,28 @@ def test_a_pool_short_of_real_rows_keeps_the_gazebo_share():
                               flight=np.zeros(5, int), config={})
     assert only_real.max_subset_size(0.1) == 0
     assert len(training_subset(only_real, 10, seed=0, gazebo_fraction=0.1)) == 5   # the pool
+
+
+def test_data_capacity_is_where_the_pool_runs_out():
+    """largest_total inverts skewed_sizes' N_r; data_capacity, on quick mode's real pool, is
+    the largest N_p + N_r whose N_r rows training_subset gives in full with the share: one
+    more and it gives fewer rows than asked (the same rows for every larger size)."""
+    from pinnvs.experiments.models import (data_capacity, largest_total, training_plan,
+                                           training_subset)
+    from pinnvs.learn.data import TransitionConfig, make_transition_set, skewed_sizes
+
+    assert largest_total(1648, 1.0) == 3296                  # Fig. 6's 70 % camera pool
+    assert largest_total(121, 1 / 32) >= 4000 > largest_total(120, 1 / 32)
+    assert largest_total(0, 1.0) == 0
+    for eps in (1.0, 0.5, 1 / 32):
+        n = largest_total(500, eps)
+        assert skewed_sizes(n, eps)[1] <= 500 < skewed_sizes(n + 1, eps)[1]
+    g = 0.1
+    cap = data_capacity("datadriven", epsilon=1.0, gazebo_fraction=g, quick=True)
+    plan = training_plan("datadriven", epsilon=1.0, n_total=4000, gazebo_fraction=g, seed=0,
+                         quick=True)
+    pool = make_transition_set(TransitionConfig(**plan["D"]), progress=False)
+    n_r = skewed_sizes(cap, 1.0)[1]
+    assert len(training_subset(pool, n_r, 0, g)) == n_r
+    assert len(training_subset(pool, skewed_sizes(cap + 2, 1.0)[1], 0, g)) < \
+        skewed_sizes(cap + 2, 1.0)[1]

@@ -9,6 +9,14 @@ factors are written to ``<store>/fig7-<quick|full>-<code>.json`` (atomically) fo
 each with ``in_view_min``: the least share of samples with the marker in view over every
 flight (and reference flight) the cell's search used, which the chapter's verdict judges
 (:data:`~pinnvs.experiments.results.MIN_IN_VIEW`).
+
+**The search stops where D does** (``n_max`` of each entry): a size whose ``N_r`` rows D's
+pool cannot give with the spec's Gazebo share would train on the pool's largest such subset,
+the same rows as the size before (:func:`~pinnvs.experiments.models.data_capacity`). Measured
+at full size (stop 19, before this bound): with the 70 % camera the pool holds about 5000
+rows, and the data-driven net's %DTW was the same to every digit at N = 4000 ... 64000 in
+every cell whose search went past it. A cell not reached by then says so (``n_max_by``:
+``"D's pool"``); more data needs a larger D, not a larger N.
 """
 from __future__ import annotations
 
@@ -19,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from .datafactor import DataFactorSearch
+from .models import data_capacity
 from .paper import grid
 from .runner import lookup
 from .store import ResultStore, _write_atomic
@@ -54,7 +63,11 @@ def fig7_factors(store: ResultStore, quick: bool, scheduler: str | None = None,
                             for o in got])
         return float(np.mean([o.percent_dtw for o in got]))
 
-    searches = {c: DataFactorSearch(outcomes(c, ss), n0=ss[0].n_total, n_max=n_max,
+    s0 = pinn[0]
+    cap = data_capacity("datadriven", epsilon=s0.epsilon, gazebo_fraction=s0.gazebo_fraction,
+                        quick=quick, focal_scale=s0.focal_scale)
+    n_top = max(s0.n_total, min(int(n_max), cap))
+    searches = {c: DataFactorSearch(outcomes(c, ss), n0=ss[0].n_total, n_max=n_top,
                                     rel_tol=rel_tol)
                 for c, ss in by_cell.items()}
     while True:
@@ -73,7 +86,8 @@ def fig7_factors(store: ResultStore, quick: bool, scheduler: str | None = None,
     doc = [{"trajectory": c[0], "speed_mps": c[1], "radius_m": c[2],
             "K_percent": r.K_percent if math.isfinite(r.K_percent) else None,
             "n_star": r.n_star, "evaluations": r.evaluations,
-            "in_view_min": in_view[c] if math.isfinite(in_view[c]) else None}
+            "in_view_min": in_view[c] if math.isfinite(in_view[c]) else None,
+            "n_max": n_top, "n_max_by": "D's pool" if cap < int(n_max) else "n_max"}
            for c, r in out.items()]
     path = fig7_path(store, quick)
     _write_atomic(path, lambda p: Path(p).write_text(json.dumps(doc, indent=1)))

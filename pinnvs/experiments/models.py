@@ -46,10 +46,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from pathlib import Path
 
-__all__ = ["experiment_model", "training_plan", "training_subset", "EARLY_STOP_PATIENCE",
-           "EARLY_STOP_HORIZON_S"]
+__all__ = ["experiment_model", "training_plan", "training_subset", "data_capacity",
+           "largest_total", "EARLY_STOP_PATIENCE", "EARLY_STOP_HORIZON_S"]
 
 #: held-out checks without improvement before a model trained on D alone stops (module doc)
 EARLY_STOP_PATIENCE = 4
@@ -99,6 +100,39 @@ def training_subset(pool, n_r: int, seed: int, gazebo_fraction: float):
     if n < 1:
         return pool.subset(min(int(n_r), len(pool)), seed=seed, gazebo_fraction="pool")
     return pool.subset(n, seed=seed, gazebo_fraction=gazebo_fraction)
+
+
+def largest_total(n_r_max: int, epsilon: float) -> int:
+    """The largest ``N_p + N_r`` whose ``N_r`` (:func:`pinnvs.learn.data.skewed_sizes`) is at
+    most ``n_r_max`` (0 when even ``N_p + N_r = 1`` is not)."""
+    from ..learn.data import skewed_sizes
+
+    if n_r_max < 1:
+        return 0
+    e = float(epsilon)
+    n = int(math.ceil((n_r_max + 2) * (1.0 + e) / e))   # N_r > n_r_max here; N_r grows with n
+    while n > 1:
+        try:
+            if skewed_sizes(n, e)[1] <= n_r_max:
+                return n
+        except ValueError:              # too small for epsilon: N_r = 0
+            return 0
+        n -= 1
+    return 0
+
+
+def data_capacity(name: str, *, epsilon: float, gazebo_fraction: float, quick: bool,
+                  focal_scale: float = 1.0) -> int:
+    """The largest ``N_p + N_r`` for which :func:`experiment_model` trains ``name`` on the
+    ``N_r`` rows it asks for: beyond it :func:`training_subset` gives the pool's largest
+    subset with the share, the same rows for every larger size. Fig. 7's search stops there
+    (:func:`pinnvs.experiments.fig7.fig7_factors`). Builds (or reads from its cache) D's pool."""
+    from ..learn.data import TransitionConfig, make_transition_set
+
+    plan = training_plan(name, epsilon=epsilon, n_total=4000, gazebo_fraction=gazebo_fraction,
+                         seed=0, quick=quick, focal_scale=focal_scale)
+    pool = make_transition_set(TransitionConfig(**plan["D"]), progress=False)
+    return largest_total(pool.max_subset_size(gazebo_fraction), epsilon)
 
 
 def _models_dir() -> Path:

@@ -213,8 +213,12 @@ def item_table(item: str, store: ResultStore, quick: bool, tol_points: float = 1
             seen = [d.get("in_view_min") for d in got if d["trajectory"] == tr]
             seen = [v for v in seen if v is not None]
             c = cell_stats(finite, in_view=min(seen) if seen else math.nan)
+            tops = [d for d in got if d["trajectory"] == tr and d.get("n_max")]
+            top = (f" by N = {max(d['n_max'] for d in tops)}"
+                   + (" (D's pool)" if any(d.get("n_max_by") == "D's pool" for d in tops)
+                      else "")) if tops else ""
             text = c.text(".0f") + ("" if len(finite) == len(ks) else
-                                    f", {len(ks) - len(finite)} not reached")
+                                    f", {len(ks) - len(finite)} not reached{top}")
             v, r = verdict(paper_k, c, tol_points)
             rows.append({"path": tr, "paper K [%]": paper_k, "here K [%]": text,
                          "verdict": v, "reason": r})
