@@ -13,9 +13,9 @@ flight (and reference flight) the cell's search used, which the chapter's verdic
 **The search stops where D does** (``n_max`` of each entry): a size whose ``N_r`` rows D's
 pool cannot give with the spec's Gazebo share would train on the pool's largest such subset,
 the same rows as the size before (:func:`~pinnvs.experiments.models.data_capacity`). Measured
-at full size (stop 19, before this bound): with the 70 % camera the pool holds about 5000
-rows, and the data-driven net's %DTW was the same to every digit at N = 4000 ... 64000 in
-every cell whose search went past it. A cell not reached by then says so (``n_max_by``:
+at full size (stop 19, before this bound): with the 70 % camera the pool holds 5019 rows, of
+which 1648 keep Fig. 6's 10 % Gazebo share (fewer than N = 4000's N_r = 2000), and the
+data-driven net's %DTW was the same to every digit at N = 4000 ... 64000 in every cell. A cell not reached by then says so (``n_max_by``:
 ``"D's pool"``); more data needs a larger D, not a larger N.
 """
 from __future__ import annotations
